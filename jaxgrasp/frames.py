@@ -1,0 +1,26 @@
+"""Contact frames: inward normal n, first tangent t1, second tangent t2 = n x t1.
+
+The default t1 is normalize(n x up) with up = +y, or +x when n is (near) +-y
+(NOTES.md: with this choice one edge of the Table II friction pyramids points
+along gravity, which is what the paper's conventional C3 force shows).
+"""
+
+import jax.numpy as jnp
+
+UP = jnp.array([0.0, 1.0, 0.0])
+UP_FALLBACK = jnp.array([1.0, 0.0, 0.0])
+# |n x up| below this counts as "n near +-y" (about 0.06 degrees).
+PARALLEL_TOL = 1e-3
+
+
+def default_tangent(normal):
+    """t1 = normalize(n x up), up = +y, or +x when n is near +-y. n: (3,)."""
+    cross_up = jnp.cross(normal, UP)
+    near_up = jnp.linalg.norm(cross_up) < PARALLEL_TOL
+    cross = jnp.where(near_up, jnp.cross(normal, UP_FALLBACK), cross_up)
+    return cross / jnp.linalg.norm(cross)
+
+
+def second_tangent(normal, tangent):
+    """t2 = n x t1, completing the right-handed frame (t1, t2, n)."""
+    return jnp.cross(normal, tangent)

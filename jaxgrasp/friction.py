@@ -1,0 +1,57 @@
+"""Linearised friction cones (5) and the equivalent friction coefficients (19).
+
+Rows are returned as vectors `a` with `a . w >= 0` inside the cone, where w is
+one contact wrench in object-frame components ([f] for FPC, [f; phi] soft).
+Every row is scaled so that a . [n; 0] = 1, which keeps the shifted rows of
+(20) readable: a . w - Delta_w_max (n_mu^T w_c) >= 0.
+
+Pyramid (FPC): m edges at t1 rotated by 2 pi k / m toward t2, on the circular
+cone |f_t| <= mu f_n (inscribed, so conservative). Its facets lie midway
+between edges, at directions d_k (angle (2k + 1) pi / m) and distance
+mu cos(pi / m) f_n from the axis: row a_k = n - d_k / (mu cos(pi/m)).
+
+Soft finger, linear model |f_t| / mu_s + |phi| / mu_m <= f_n, linearised with
+the same polygon: (d_k . f_t) / (mu_s cos(pi/m)) + s phi / mu_m <= f_n for
+s = +-1 (2m rows). mu_m is a length [m].
+"""
+
+import jax.numpy as jnp
+
+
+def facet_directions(t1, t2, facets: int):
+    """Unit tangential directions d_k (m, 3) normal to the pyramid's facets."""
+    angles = (2.0 * jnp.arange(facets) + 1.0) * jnp.pi / facets
+    return jnp.cos(angles)[:, None] * t1 + jnp.sin(angles)[:, None] * t2
+
+
+def edge_directions(normal, t1, t2, mu, facets: int):
+    """Edges n + mu (cos a_k t1 + sin a_k t2), a_k = 2 pi k / m (m, 3)."""
+    angles = 2.0 * jnp.arange(facets) * jnp.pi / facets
+    tangential = jnp.cos(angles)[:, None] * t1 + jnp.sin(angles)[:, None] * t2
+    return normal + mu * tangential
+
+
+def fpc_cone_rows(normal, t1, t2, mu, facets: int):
+    """H-representation of the inscribed m-sided pyramid: (m, 3), a . f >= 0."""
+    d = facet_directions(t1, t2, facets)
+    return normal - d / (mu * jnp.cos(jnp.pi / facets))
+
+
+def soft_cone_rows(normal, t1, t2, mu, mu_m, facets: int):
+    """Soft finger linear model: (2m, 4) rows [n - d_k/(mu cos(pi/m)), -s/mu_m].
+
+    Rows 0..m-1 have s = +1, rows m..2m-1 have s = -1.
+    """
+    force_rows = fpc_cone_rows(normal, t1, t2, mu, facets)
+    force_rows = jnp.concatenate([force_rows, force_rows], axis=0)
+    signs = jnp.concatenate([jnp.ones(facets), -jnp.ones(facets)])
+    return jnp.concatenate([force_rows, (-signs / mu_m)[:, None]], axis=1)
+
+
+def equivalent_friction(mu_s, mu_m, theta_max):
+    """(19): mu_eq = tan(atan mu_s - theta_max), mu_m,eq = cos(theta_max) mu_m.
+
+    mu_eq <= 0 means no internal force is robust to that normal uncertainty.
+    """
+    mu_eq = jnp.tan(jnp.arctan(mu_s) - theta_max)
+    return mu_eq, jnp.cos(theta_max) * mu_m

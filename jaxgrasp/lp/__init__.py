@@ -1,0 +1,22 @@
+"""LP solvers behind one interface: `solver.solve(lp) -> LPSolution`.
+
+An `LP` (jaxgrasp.types) is min c.x s.t. A x <= b with x free, either one
+problem (c (n,), A (m, n), b (m,)) or a batch with a leading axis. Solvers are
+immutable configuration objects; `SOLVERS` maps the CLI names to them.
+"""
+
+from .highs import HiGHS
+from .solution import LPSolution, LPStatus
+
+SOLVERS = {"highs": HiGHS}
+
+
+def get_solver(name: str):
+    """The solver registered under `name` (CLI --solver), default-configured."""
+    try:
+        return SOLVERS[name]()
+    except KeyError:
+        raise ValueError(f"solver: expected one of {sorted(SOLVERS)}, got {name!r}") from None
+
+
+__all__ = ["HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]

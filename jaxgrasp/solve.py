@@ -1,0 +1,174 @@
+"""solve(problem, solver) -> GraspSolution: LP (29) / (6) for one grasp or a batch.
+
+The pipeline: `program.build_program` (JAX, vmapped over a batch) builds the
+collapsed LP; the solver returns x = [gamma*; rho*]; `read_solution` (JAX)
+turns it into internal wrenches E gamma*, total contact wrenches per REWS
+vertex, joint torques and the desired posture offset of (30); `grasp_status`
+assigns each grasp its Status.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import margins as margins_lib
+from .lp import HiGHS, LPSolution, LPStatus
+from .program import GraspProgram, build_program
+from .types import Array, GraspProblem, Status, pytree_dataclass
+
+_build_one = jax.jit(build_program)
+_build_batch = jax.jit(jax.vmap(build_program))
+
+
+@pytree_dataclass
+class Readout:
+    """Physical quantities from x = [gamma; rho] for one grasp."""
+
+    gamma: Array  # (nc r - 6,)
+    rho: Array  # ()
+    internal_wrenches: Array  # (nc, r) E gamma per contact
+    contact_wrenches: Array  # (nv, nc, r) -G+ w_vl + E gamma
+    joint_torques: Array  # (nq,) J^T E gamma: the grasp input
+    vertex_joint_torques: Array  # (nv, nq) J^T w_c(l)
+    torque_ratio: Array  # (nv, nq) (|tau| + Delta tau bound) / tau_max
+    desired_posture_offset: Array | None  # (nq,) K^-1 J^T E gamma of (30)
+
+
+def read_solution(problem: GraspProblem, program: GraspProgram, x) -> Readout:
+    """Internal and total wrenches, torques and (30) from an LP point x."""
+    gamma, rho = x[:-1], x[-1]
+    contacts = problem.contacts
+    nc, r = contacts.num_contacts, problem.model.wrench_dim
+    internal = (program.null_basis @ gamma).reshape(nc, r)
+    total = program.external_wrenches + internal
+    internal_tau = margins_lib.joint_torques(contacts, internal)
+    offset = None if problem.stiffness is None else internal_tau / problem.stiffness
+    return Readout(
+        gamma=gamma,
+        rho=rho,
+        internal_wrenches=internal,
+        contact_wrenches=total,
+        joint_torques=internal_tau,
+        vertex_joint_torques=margins_lib.joint_torques(contacts, total),
+        torque_ratio=margins_lib.torque_ratio(problem, program.margins, total),
+        desired_posture_offset=offset,
+    )
+
+
+_read_one = jax.jit(read_solution)
+_read_batch = jax.jit(jax.vmap(read_solution))
+
+
+def grasp_status(valid, friction_feasible, lp_status, rho):
+    """Status per grasp from the validity flags, the LP status and rho*."""
+    valid, feasible = np.asarray(valid, bool), np.asarray(friction_feasible, bool)
+    lp_status, rho = np.asarray(lp_status), np.asarray(rho)
+    status = np.full(lp_status.shape, int(Status.NOT_CONVERGED))
+    optimal = lp_status == LPStatus.OPTIMAL
+    status[optimal & (rho <= 1.0)] = Status.GRASPABLE
+    status[optimal & ~(rho <= 1.0)] = Status.CANNOT_GRASP
+    status[lp_status == LPStatus.PRIMAL_INFEASIBLE] = Status.FRICTION_INFEASIBLE
+    status[lp_status == LPStatus.DUAL_INFEASIBLE] = Status.INVALID_INPUT
+    status[~feasible] = Status.FRICTION_INFEASIBLE
+    status[~valid] = Status.INVALID_INPUT
+    return status
+
+
+@pytree_dataclass
+class GraspSolution:
+    """Result of `solve`: a status for every grasp, and the solution where solved.
+
+    Fields of grasps without a solution (status friction_infeasible,
+    invalid_input, not_converged) are NaN in the arrays; `to_dict` writes
+    them as null beside the status, never as bare numbers.
+    """
+
+    status: Array  # () or (B,) int Status
+    readout: Readout
+    margins: margins_lib.Margins
+    lp: LPSolution
+    num_rows: Array
+
+    @property
+    def batched(self) -> bool:
+        return np.ndim(self.status) == 1
+
+    def __len__(self):
+        return int(np.size(self.status))
+
+    def __getitem__(self, index) -> "GraspSolution":
+        if not self.batched:
+            raise TypeError("a single-grasp solution cannot be indexed")
+        return jax.tree_util.tree_map(lambda a: a[index], self)
+
+    @property
+    def rho(self):
+        return self.readout.rho
+
+    @property
+    def statuses(self) -> list[Status]:
+        return [Status(int(s)) for s in np.atleast_1d(self.status)]
+
+    def to_dict(self) -> dict:
+        """JSON-ready record of a single-grasp solution."""
+        if self.batched:
+            raise TypeError("to_dict: index a batched solution first (solution[i])")
+        status = Status(int(self.status))
+        solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
+        out = self.readout
+
+        def arr(a):
+            return None if (a is None or not solved) else np.asarray(a).tolist()
+
+        m = self.margins
+        return {
+            "status": status.label,
+            "message": status.message,
+            "rho": float(out.rho) if solved else None,
+            "gamma": arr(out.gamma),
+            "internal_wrenches": arr(out.internal_wrenches),
+            "contact_wrenches": arr(out.contact_wrenches),
+            "joint_torques": arr(out.joint_torques),
+            "vertex_joint_torques": arr(out.vertex_joint_torques),
+            "torque_ratio": arr(out.torque_ratio),
+            "desired_posture_offset": arr(out.desired_posture_offset),
+            "margins": {
+                "theta_max": np.asarray(m.theta_max).tolist(),
+                "mu_eq": np.asarray(m.mu_eq).tolist(),
+                "mu_m_eq": np.asarray(m.mu_m_eq).tolist(),
+                "wrench_max": np.asarray(m.wrench_max).tolist(),
+            },
+            "lp": {"rows": int(self.num_rows), "status": LPStatus(int(self.lp.status)).name.lower(),
+                   "iterations": int(self.lp.iterations)},
+        }
+
+
+def solve(problem: GraspProblem, solver=None) -> GraspSolution:
+    """Solve LP (29) (or (6), by problem.formulation) for one grasp or a batch.
+
+    problem: a GraspProblem; a batch has a leading axis on every leaf.
+    solver: an LP solver (default: HiGHS, float64, the reference).
+    Returns a GraspSolution with a Status per grasp.
+    """
+    solver = HiGHS() if solver is None else solver
+    batched = np.ndim(problem.rews) == 3
+    program = (_build_batch if batched else _build_one)(problem)
+    valid = np.asarray(program.valid)
+    feasible = np.asarray(program.friction_feasible)
+    lp_solution = solver.solve(program.lp, mask=valid & feasible)
+    x = jnp.asarray(np.nan_to_num(np.asarray(lp_solution.x)))
+    readout = (_read_batch if batched else _read_one)(problem, program, x)
+    status = grasp_status(valid, feasible, lp_solution.status, readout.rho)
+    solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+
+    def hide_unsolved(a):
+        a = np.asarray(a, dtype=float)
+        shape = solved.shape + (1,) * (a.ndim - solved.ndim)
+        return np.where(solved.reshape(shape), a, np.nan)
+
+    readout = jax.tree_util.tree_map(hide_unsolved, readout)
+    return GraspSolution(status=status if batched else status.reshape(()),
+                         readout=readout, margins=program.margins, lp=lp_solution,
+                         num_rows=np.full(np.shape(status), program.num_rows))

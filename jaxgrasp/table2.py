@@ -1,0 +1,114 @@
+"""Table II of the paper: the contact wrenches for the 38 mm cylinder, four ways.
+
+Layout (Sec. V, NOTES.md): cylinder of radius 38 mm, axis along y, gravity
+-y, the hand approaching from +y. C1 at (-r, 0, 0), C2 at r(cos 30, 0, -sin 30),
+C3 at r(cos 30, 0, sin 30), normals into the object. Load 1 N, perfect CM,
+P°max = P^Fmax = 3 mm, mu_s = 0.3, mu_m = 0.1 m, 8 facets, torque limits
+0.805 N m (proximal) and 0.232 N m (others).
+
+The columns are the internal wrenches E gamma* of (29) ("proposed") and (6)
+("normal"), for FPC and soft finger. rho depends on the hand: ours is a
+stand-in (the paper's hand kinematics are unpublished).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import frames, rews
+from .provisional_hand import hand_for_contacts
+from .solve import solve
+from .types import ContactModel, Formulation, GraspProblem
+
+RADIUS = 0.038
+LOAD = 1.0
+P_MAX = 0.003
+MU_S, MU_M = 0.3, 0.1
+FACETS = 8
+
+# The paper's Table II (internal wrenches [fx, fy, fz(, phi)] per contact, and rho).
+# Soft/proposed C1 fz printed as 0.535 is a typo for 0.053 (NOTES.md).
+PAPER = {
+    ("fpc", "uncertain"): {"wrenches": [[3.127, 0, 0], [-1.563, 0, 0.9027], [-1.5634, 0, -0.9027]],
+                           "rho": 0.59},
+    ("fpc", "conventional"): {"wrenches": [[1.58, 0, -0.09], [-0.907, 0, 0.456],
+                                           [-0.774, 0, -0.4466]], "rho": 0.275},
+    ("soft", "uncertain"): {"wrenches": [[2.53, -0.136, 0.053, 0], [-1.166, 0.078, 0.673, -0.01],
+                                         [-1.365, 0.058, -0.726, 0.01]], "rho": 0.486},
+    ("soft", "conventional"): {"wrenches": [[1.564, -0.13, -0.013, 0], [-0.805, 0.055, 0.465, -0.009],
+                                            [-0.758, 0.075, -0.452, 0.009]], "rho": 0.271},
+}
+COLUMNS = [("fpc", "uncertain"), ("fpc", "conventional"), ("soft", "uncertain"),
+           ("soft", "conventional")]
+COLUMN_NAMES = {"uncertain": "proposed (29)", "conventional": "normal (6)"}
+
+
+def contact_positions():
+    """C1, C2, C3 (3, 3) on the cylinder side at y = 0."""
+    c30, s30 = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    return RADIUS * np.array([[-1.0, 0.0, 0.0], [c30, 0.0, -s30], [c30, 0.0, s30]])
+
+
+def table2_problem(model: str, formulation: str, hand=None) -> GraspProblem:
+    """The Table II grasp on `hand` (default: the provisional three-finger hand)."""
+    model, formulation = ContactModel(model), Formulation(formulation)
+    positions = contact_positions()
+    normals = -positions / np.linalg.norm(positions, axis=1, keepdims=True)
+    tangents = np.stack([np.asarray(frames.default_tangent(jnp.asarray(n))) for n in normals])
+    hand = hand_for_contacts(positions) if hand is None else hand
+    q = np.concatenate([f.reach(p) for f, p in zip(hand.fingers, positions)])
+    contacts = hand.contacts(q, normals, np.full(3, 1.0 / RADIUS), model, tangents)
+    vertices = rews.unique_vertices(rews.load_vertices(LOAD, [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]))
+    return GraspProblem(
+        contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(hand.tau_max),
+        mu_s=jnp.asarray(MU_S), mu_m=jnp.asarray(MU_M if model is ContactModel.SOFT else 0.0),
+        p_max_object=jnp.asarray(P_MAX), p_max_finger=jnp.asarray(P_MAX),
+        model=model, formulation=formulation, facets=FACETS)
+
+
+def reproduce(hand=None) -> dict:
+    """Solve the four Table II columns; returns ours beside the paper's."""
+    out = {}
+    for model, formulation in COLUMNS:
+        solution = solve(table2_problem(model, formulation, hand))
+        out[f"{model}/{formulation}"] = {
+            "ours": solution.to_dict(),
+            "paper": PAPER[(model, formulation)],
+        }
+    return out
+
+
+def format_table(result: dict) -> str:
+    """Plain-text Table II: ours beside the paper's, per contact and component."""
+    lines = ["Table II: internal contact wrenches E gamma* [N, N m] and rho",
+             "(38 mm cylinder, 1 N load, perfect CM, P_max = 3 mm, mu_s 0.3, mu_m 0.1 m, 8 facets)",
+             ""]
+    header = f"{'':8}" + "".join(f"{m.upper() + ' ' + COLUMN_NAMES[f]:>26}" for m, f in COLUMNS)
+    lines.append(header)
+    lines.append(f"{'':8}" + "".join(f"{'ours':>13}{'paper':>13}" for _ in COLUMNS))
+    components = ["fx", "fy", "fz", "phi"]
+    for c in range(3):
+        for k, comp in enumerate(components):
+            cells = []
+            for model, formulation in COLUMNS:
+                entry = result[f"{model}/{formulation}"]
+                ours = entry["ours"]["internal_wrenches"]
+                paper = entry["paper"]["wrenches"][c]
+                if k >= len(paper):
+                    cells.append(f"{'':>26}")
+                    continue
+                mine = "n/a" if ours is None else f"{ours[c][k]:.4f}"
+                cells.append(f"{mine:>13}{paper[k]:>13.4f}")
+            lines.append(f"{('C' + str(c + 1)) if k == 0 else '':3}{comp:>5}" + "".join(cells))
+    cells = []
+    for model, formulation in COLUMNS:
+        entry = result[f"{model}/{formulation}"]
+        rho = entry["ours"]["rho"]
+        mine = entry["ours"]["status"] if rho is None else f"{rho:.4f}"
+        cells.append(f"{mine:>13}{entry['paper']['rho']:>13.4f}")
+    lines.append(f"{'rho':>8}" + "".join(cells))
+    lines += ["", "Note: rho depends on the hand. Ours is a provisional stand-in three-finger hand",
+              "(the paper's Kanazawa Hand kinematics are unpublished); the FPC 'proposed' forces",
+              "do not depend on the hand and should match the paper's to < 0.5 %."]
+    return "\n".join(lines)

@@ -1,0 +1,165 @@
+"""Pytree dataclasses and enumerations shared by the pipeline stages.
+
+Arrays are pytree leaves; sizes and modelling choices (contact model, number
+of facets, formulation) are static fields, so one jitted kernel serves every
+grasp of the same shape and `jax.vmap` batches over the leading axis of the
+leaves (MJX style: kernels for one instance, vmapped outside).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Any
+
+import jax
+
+Array = Any
+
+
+def static_field(**kwargs):
+    """A dataclass field that is pytree metadata (hashed by jit), not a leaf."""
+    return dataclasses.field(metadata={"static": True}, **kwargs)
+
+
+def pytree_dataclass(cls):
+    """Frozen dataclass registered as a pytree; `static_field`s are metadata."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    meta = [f.name for f in fields if f.metadata.get("static")]
+    data = [f.name for f in fields if not f.metadata.get("static")]
+    jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
+    cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
+    return cls
+
+
+class ContactModel(str, enum.Enum):
+    """Contact models of Sec. II: frictional point contact and soft finger."""
+
+    FPC = "fpc"
+    SOFT = "soft"
+
+    @property
+    def wrench_dim(self) -> int:
+        """Components of one contact wrench: [f] (3) or [f; phi] (4)."""
+        return 3 if self is ContactModel.FPC else 4
+
+
+class Formulation(str, enum.Enum):
+    """Which LP is built: the paper's (29) or the conventional (6)."""
+
+    UNCERTAIN = "uncertain"
+    CONVENTIONAL = "conventional"
+
+
+class NmuFriction(str, enum.Enum):
+    """Friction coefficient used inside n_mu of (18) (NOTES.md)."""
+
+    EQUIVALENT = "equivalent"  # mu_eq of (19): reproduces Table II
+    ORIGINAL = "original"  # mu_s as printed
+
+
+class Status(enum.IntEnum):
+    """Outcome of one grasp; `message` says what it means and what to try."""
+
+    GRASPABLE = 0
+    CANNOT_GRASP = 1
+    FRICTION_INFEASIBLE = 2
+    INVALID_INPUT = 3
+    NOT_CONVERGED = 4
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+    @property
+    def message(self) -> str:
+        return _STATUS_MESSAGES[self]
+
+
+_STATUS_MESSAGES = {
+    Status.GRASPABLE: "rho* <= 1: the joints can apply the planned internal "
+    "wrenches for every REWS vertex and every contact error up to P_max.",
+    Status.CANNOT_GRASP: "rho* > 1: friction can be kept but the torque limits "
+    "are exceeded; reduce the load or the uncertainty, or try another posture.",
+    Status.FRICTION_INFEASIBLE: "no internal wrench keeps every contact inside "
+    "its (shifted) friction cone for every REWS vertex (or mu_eq <= 0): the "
+    "uncertainty is too large for these contacts; move the contacts or reduce "
+    "P_max / the CM box.",
+    Status.INVALID_INPUT: "the contact set cannot be analysed: its grasp matrix "
+    "is rank-deficient or it has no internal forces; add or move contacts.",
+    Status.NOT_CONVERGED: "the LP solver stopped before its tolerance; raise "
+    "max_iters or use the HiGHS reference solver.",
+}
+
+
+@pytree_dataclass
+class Contacts:
+    """Contacts of one grasp, in the object frame (origin at the estimated CM).
+
+    Shapes for nc contacts, nq hand joints and r = 3 (FPC) or 4 (soft) rows:
+      position (nc, 3) [m]; normal (nc, 3) unit, pointing into the object;
+      tangent (nc, 3) first tangent t1 (unit, orthogonal to the normal);
+      curvature (nc,) 1/rad [1/m], 0 for a flat face (rad of (9));
+      jacobian (nc, r, nq): contact point velocity (and, soft, angular velocity
+        about n) per joint velocity, object-frame components;
+      jacobian_dq (nc, 3, nq, nq): [c, a, k, l] = d jacobian[c, a, k] / d q_l
+        of the position rows (used by (26));
+      joint_mask (nc, nq): 1 where joint k lies on contact c's kinematic chain
+        (the sum over j of (28));
+      finger (nc,) int: finger index of each contact.
+    """
+
+    position: Array
+    normal: Array
+    tangent: Array
+    curvature: Array
+    jacobian: Array
+    jacobian_dq: Array
+    joint_mask: Array
+    finger: Array
+
+    @property
+    def num_contacts(self) -> int:
+        return self.position.shape[-2]
+
+    @property
+    def num_joints(self) -> int:
+        return self.jacobian.shape[-1]
+
+
+@pytree_dataclass
+class GraspProblem:
+    """Everything LP (29) / (6) needs for one grasp (or a batch, leading axis).
+
+    rews (nv, 6): REWS vertices w_vl = [f; m] (3); tau_max (nq,) [N m];
+    stiffness (nq,) joint stiffness K of (1) [N m/rad] or None;
+    mu_s, mu_m (mu_m a length [m], soft only); p_max_object (P°max) and
+    p_max_finger (P^F_max) [m] of (2).
+    """
+
+    contacts: Contacts
+    rews: Array
+    tau_max: Array
+    mu_s: Array
+    mu_m: Array
+    p_max_object: Array
+    p_max_finger: Array
+    stiffness: Array | None = None
+    model: ContactModel = static_field(default=ContactModel.FPC)
+    facets: int = static_field(default=8)
+    formulation: Formulation = static_field(default=Formulation.UNCERTAIN)
+    nmu_friction: NmuFriction = static_field(default=NmuFriction.EQUIVALENT)
+
+
+@pytree_dataclass
+class LP:
+    """Dense inequality-form LP: min c.x  s.t.  A x <= b (x free).
+
+    For grasp LPs x = [gamma; rho] (plus auxiliary variables in the reference
+    forms of `program`), rho last among the main variables.
+    """
+
+    c: Array
+    A: Array
+    b: Array
