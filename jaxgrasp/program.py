@@ -212,8 +212,11 @@ def collapsed_lp(rows: WrenchRows, E, external) -> LP:
 
 
 def validity(problem: GraspProblem, full_rank):
-    """Inputs the LP can be built from: full-rank G, P° < 2 rad, finite data."""
+    """Inputs the LP can be built from: full-rank G with internal forces, P° < 2 rad,
+    finite data, positive torque limits."""
     contacts = problem.contacts
+    if contacts.num_contacts * problem.model.wrench_dim <= 6:  # no internal forces
+        return jnp.zeros((), bool)
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in (
         contacts.position, contacts.normal, contacts.tangent, contacts.curvature,
         contacts.jacobian, contacts.jacobian_dq, problem.rews, problem.tau_max)]))

@@ -39,8 +39,8 @@ class Finger:
 
     base: tuple
     outward: tuple
-    link1: float = 0.055
-    link2: float = 0.05
+    link1: float = 0.04
+    link2: float = 0.03
 
     def frame(self, q0):
         """World rotation of the finger's plane frame (x inward, y up, z = x cross y)."""
@@ -54,6 +54,10 @@ class Finger:
         d1 = jnp.array([jnp.sin(q[1]), -jnp.cos(q[1]), 0.0])
         d2 = jnp.array([jnp.sin(q[1] + q[2]), -jnp.cos(q[1] + q[2]), 0.0])
         return jnp.asarray(self.base) + R @ (self.link1 * d1 + self.link2 * d2)
+
+    def distal_rotation(self, q):
+        """World orientation of the distal link (3, 3)."""
+        return self.frame(q[0]) @ rotation_about(jnp.array([0.0, 0.0, 1.0]), q[1] + q[2])
 
     def axes(self, q):
         """World joint axes (3, 3), one column per joint: +y, then the flexion axis twice."""
@@ -118,7 +122,7 @@ class ProvisionalHand:
                         joint_mask=jnp.asarray(mask), finger=jnp.arange(nf))
 
 
-def hand_for_contacts(positions, base_radius=0.07, base_height=0.08):
+def hand_for_contacts(positions, base_radius=0.06, base_height=0.04):
     """A provisional finger per contact, its base outward and above the contact."""
     fingers = []
     for p in np.asarray(positions):

@@ -151,6 +151,12 @@ class GraspProblem:
     formulation: Formulation = static_field(default=Formulation.UNCERTAIN)
     nmu_friction: NmuFriction = static_field(default=NmuFriction.EQUIVALENT)
 
+    def __post_init__(self):
+        # Accept the strings of the case files for the static choices.
+        for name, enum_cls in (("model", ContactModel), ("formulation", Formulation),
+                               ("nmu_friction", NmuFriction)):
+            object.__setattr__(self, name, enum_cls(getattr(self, name)))
+
 
 @pytree_dataclass
 class LP:

@@ -1,0 +1,294 @@
+"""JSON grasp cases: contacts and Jacobians from the user's own kinematics.
+
+A case is one JSON object (schema in the README, "Grasp-case files"). Every
+field is validated; unknown fields are refused. A mistake raises `CaseError`
+naming the field and what was expected; the CLI prints it on one line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import frames, grasp, rews
+from .types import ContactModel, Contacts, Formulation, GraspProblem, NmuFriction
+
+UNIT_TOL = 1e-6  # |norm - 1| allowed for normals and tangents, and |t . n|
+
+TOP_FIELDS = {"name", "contact_model", "facets", "mu_s", "mu_m", "formulation", "nmu_friction",
+              "p_max_object", "p_max_finger", "tau_max", "stiffness", "rews", "contacts"}
+CONTACT_FIELDS = {"finger", "position", "normal", "tangent", "radius", "jacobian",
+                  "jacobian_dq"}
+REWS_VERTEX_FIELDS = {"vertices"}
+REWS_LOAD_FIELDS = {"load", "gravity", "cm_deviation"}
+
+
+class CaseError(ValueError):
+    """A grasp case that cannot be used; `field` is the JSON path of the culprit."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        self.detail = message
+        super().__init__(f"field '{field}': {message}")
+
+
+def _check_fields(obj, path: str, allowed: set, required: set):
+    if not isinstance(obj, dict):
+        raise CaseError(path or "(top level)", f"expected a JSON object, got {_kind(obj)}")
+    unknown = sorted(set(obj) - allowed)
+    if unknown:
+        raise CaseError(_join(path, unknown[0]),
+                        f"unknown field; expected one of {sorted(allowed)}")
+    for name in sorted(required):
+        if name not in obj:
+            raise CaseError(_join(path, name), "missing required field")
+
+
+def _join(path, name):
+    return f"{path}.{name}" if path else name
+
+
+def _kind(value):
+    return {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
+            type(None): "null"}.get(type(value), type(value).__name__)
+
+
+def _number(value, field, *, positive=False, nonnegative=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CaseError(field, f"expected a number, got {_kind(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise CaseError(field, f"expected a finite number, got {value}")
+    if positive and value <= 0:
+        raise CaseError(field, f"expected a number > 0, got {value:g}")
+    if nonnegative and value < 0:
+        raise CaseError(field, f"expected a number >= 0, got {value:g}")
+    return value
+
+
+def _array(value, field, shape, *, positive=False, nonnegative=False):
+    """A finite float array of the given shape (None in shape: any length >= 1)."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise CaseError(field, f"expected a numeric array of shape {_shape(shape)}") from None
+    if arr.dtype == object or arr.ndim != len(shape) or any(
+            s is not None and s != a for s, a in zip(shape, arr.shape)) or arr.size == 0:
+        raise CaseError(field, f"expected shape {_shape(shape)}, got {_shape(arr.shape)}")
+    if isinstance(value, list) and _has_bool(value):
+        raise CaseError(field, "expected numbers, got a boolean")
+    if not np.all(np.isfinite(arr)):
+        raise CaseError(field, "expected finite numbers (no NaN or infinity)")
+    if positive and np.any(arr <= 0):
+        raise CaseError(field, f"expected every entry > 0, got min {arr.min():g}")
+    if nonnegative and np.any(arr < 0):
+        raise CaseError(field, f"expected every entry >= 0, got min {arr.min():g}")
+    return arr
+
+
+def _has_bool(value):
+    if isinstance(value, list):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, bool)
+
+
+def _shape(shape):
+    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+
+
+def _choice(obj, name, enum_cls, default):
+    if name not in obj:
+        return enum_cls(default)
+    value = obj[name]
+    try:
+        return enum_cls(value)
+    except ValueError:
+        choices = [e.value for e in enum_cls]
+        raise CaseError(name, f"expected one of {choices}, got {value!r}") from None
+
+
+def _unit(value, field, what):
+    vec = _array(value, field, (3,))
+    norm = float(np.linalg.norm(vec))
+    if abs(norm - 1.0) > UNIT_TOL:
+        raise CaseError(field, f"expected a unit vector{what}, got norm {norm:.6g}")
+    return vec
+
+
+def parse_rews(obj) -> np.ndarray:
+    """REWS vertices (nv, 6) from {"vertices": [...]} or {"load", "gravity", "cm_deviation"}."""
+    if not isinstance(obj, dict):
+        raise CaseError("rews", f"expected an object, got {_kind(obj)}")
+    if "vertices" in obj:
+        _check_fields(obj, "rews", REWS_VERTEX_FIELDS, REWS_VERTEX_FIELDS)
+        vertices = obj["vertices"]
+        if not isinstance(vertices, list) or not vertices:
+            raise CaseError("rews.vertices", "expected a non-empty array of 6-vectors "
+                            "[fx, fy, fz, mx, my, mz]")
+        return _array(vertices, "rews.vertices", (None, 6))
+    if not obj:
+        raise CaseError("rews", "empty REWS: give 'vertices' or 'load', 'gravity', 'cm_deviation'")
+    _check_fields(obj, "rews", REWS_LOAD_FIELDS, REWS_LOAD_FIELDS)
+    load = _number(obj["load"], "rews.load", positive=True)
+    gravity = _array(obj["gravity"], "rews.gravity", (3,))
+    if np.linalg.norm(gravity) == 0:
+        raise CaseError("rews.gravity", "expected a non-zero direction")
+    cm = _array(obj["cm_deviation"], "rews.cm_deviation", (3,), nonnegative=True)
+    return rews.unique_vertices(rews.load_vertices(load, gravity, cm))
+
+
+def _parse_contact(obj, index, model, nq_expected):
+    path = f"contacts[{index}]"
+    required = {"finger", "position", "normal", "radius", "jacobian"}
+    _check_fields(obj, path, CONTACT_FIELDS, required)
+    finger = obj["finger"]
+    if isinstance(finger, bool) or not isinstance(finger, int) or finger < 0:
+        raise CaseError(f"{path}.finger", f"expected an integer >= 0, got {finger!r}")
+    position = _array(obj["position"], f"{path}.position", (3,))
+    normal = _unit(obj["normal"], f"{path}.normal", " pointing into the object")
+    if obj.get("tangent") is None:
+        tangent = np.asarray(frames.default_tangent(jnp.asarray(normal)))
+    else:
+        tangent = _unit(obj["tangent"], f"{path}.tangent", "")
+        if abs(float(tangent @ normal)) > UNIT_TOL:
+            raise CaseError(f"{path}.tangent", "expected a tangent orthogonal to the normal, "
+                            f"got t . n = {float(tangent @ normal):.3g}")
+    radius = obj["radius"]
+    if radius is None:
+        curvature = 0.0
+    else:
+        curvature = 1.0 / _number(radius, f"{path}.radius", positive=True)
+    rows = model.wrench_dim
+    jacobian = _array(obj["jacobian"], f"{path}.jacobian", (rows, nq_expected))
+    nq = jacobian.shape[1]
+    if obj.get("jacobian_dq") is None:
+        jacobian_dq = np.zeros((3, nq, nq))
+    else:
+        jacobian_dq = _array(obj["jacobian_dq"], f"{path}.jacobian_dq", (3, nq, nq))
+    return finger, position, normal, tangent, curvature, jacobian, jacobian_dq
+
+
+def joint_mask_from_jacobians(jacobian, jacobian_dq):
+    """Joints on each contact's chain: those whose Jacobian column (or its q-derivative) is non-zero."""
+    moves = np.any(jacobian != 0, axis=1) | np.any(jacobian_dq != 0, axis=(1, 3))
+    return moves.astype(float)
+
+
+def parse_case(obj: Any) -> GraspProblem:
+    """Validate one decoded JSON case and build its GraspProblem (float64)."""
+    _check_fields(obj, "", TOP_FIELDS,
+                  {"contact_model", "mu_s", "tau_max", "rews", "contacts"})
+    if "name" in obj and not isinstance(obj["name"], str):
+        raise CaseError("name", f"expected a string, got {_kind(obj['name'])}")
+    model = _choice(obj, "contact_model", ContactModel, None)
+    formulation = _choice(obj, "formulation", Formulation, "uncertain")
+    nmu = _choice(obj, "nmu_friction", NmuFriction, "equivalent")
+    facets = obj.get("facets", 8)
+    if isinstance(facets, bool) or not isinstance(facets, int) or facets < 3:
+        raise CaseError("facets", f"expected an integer >= 3, got {facets!r}")
+    mu_s = _number(obj["mu_s"], "mu_s", positive=True)
+    if model is ContactModel.SOFT:
+        if obj.get("mu_m") is None:
+            raise CaseError("mu_m", "missing: a soft-finger case needs mu_m (a length, m)")
+        mu_m = _number(obj["mu_m"], "mu_m", positive=True)
+    else:
+        mu_m = 0.0 if obj.get("mu_m") is None else _number(obj["mu_m"], "mu_m", positive=True)
+    p_max = {}
+    for name in ("p_max_object", "p_max_finger"):
+        if name not in obj and formulation is Formulation.UNCERTAIN:
+            raise CaseError(name, "missing required field (the uncertain formulation (29) "
+                            "needs P_max in m)")
+        p_max[name] = _number(obj.get(name, 0.0), name, nonnegative=True)
+    tau_max = _array(obj["tau_max"], "tau_max", (None,), positive=True)
+    nq = tau_max.shape[0]
+    stiffness = None
+    if obj.get("stiffness") is not None:
+        stiffness = _array(obj["stiffness"], "stiffness", (nq,), positive=True)
+    vertices = parse_rews(obj["rews"])
+    contact_list = obj["contacts"]
+    if not isinstance(contact_list, list) or not contact_list:
+        raise CaseError("contacts", "expected a non-empty array of contacts")
+    parsed = [_parse_contact(c, i, model, nq) for i, c in enumerate(contact_list)]
+    finger, position, normal, tangent, curvature, jacobian, jacobian_dq = (
+        np.array(x) for x in zip(*parsed))
+    for i, k in enumerate(curvature):
+        if k > 0 and p_max["p_max_object"] * k >= 2.0:
+            raise CaseError("p_max_object", f"P_max = {p_max['p_max_object']:g} m must be "
+                            f"below 2 * contacts[{i}].radius = {2.0 / k:g} m (9)")
+    _check_grasp_rank(position, normal, model)
+    contacts = Contacts(
+        position=jnp.asarray(position), normal=jnp.asarray(normal),
+        tangent=jnp.asarray(tangent), curvature=jnp.asarray(curvature),
+        jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
+        joint_mask=jnp.asarray(joint_mask_from_jacobians(jacobian, jacobian_dq)),
+        finger=jnp.asarray(finger))
+    return GraspProblem(
+        contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau_max),
+        mu_s=jnp.asarray(mu_s), mu_m=jnp.asarray(mu_m),
+        p_max_object=jnp.asarray(p_max["p_max_object"]),
+        p_max_finger=jnp.asarray(p_max["p_max_finger"]),
+        stiffness=None if stiffness is None else jnp.asarray(stiffness),
+        model=model, facets=facets, formulation=formulation, nmu_friction=nmu)
+
+
+def _check_grasp_rank(position, normal, model):
+    nc = position.shape[0]
+    if nc * model.wrench_dim <= 6:
+        raise CaseError("contacts", f"{nc} {model.value} contacts have no internal forces "
+                        f"({nc} x {model.wrench_dim} wrench components <= 6); add contacts")
+    G = np.asarray(grasp.grasp_matrix(jnp.asarray(position), jnp.asarray(normal), model))
+    s = np.linalg.svd(G, compute_uv=False)
+    if s[-1] <= grasp.RANK_RTOL * s[0]:
+        rank = int(np.sum(s > grasp.RANK_RTOL * s[0]))
+        raise CaseError("contacts", f"grasp matrix G has rank {rank} < 6: these contacts "
+                        "cannot balance every external wrench (collinear or coincident?)")
+
+
+def load_case(path) -> GraspProblem:
+    """Read and validate a .json case file."""
+    with open(path) as f:
+        text = f.read()
+    return parse_case(decode(text))
+
+
+def decode(text: str):
+    """json.loads that refuses NaN/Infinity tokens (not JSON) with a CaseError."""
+    def reject(token):
+        raise CaseError("(json)", f"{token} is not a JSON number")
+    try:
+        return json.loads(text, parse_constant=reject)
+    except json.JSONDecodeError as e:
+        raise CaseError("(json)", f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+
+
+def problem_to_case(problem: GraspProblem, name: str | None = None) -> dict:
+    """The JSON case of a single (unbatched) GraspProblem; `parse_case` inverts it."""
+    c = problem.contacts
+    case = {}
+    if name:
+        case["name"] = name
+    case.update({
+        "contact_model": problem.model.value, "facets": problem.facets,
+        "mu_s": float(problem.mu_s), "formulation": problem.formulation.value,
+        "nmu_friction": problem.nmu_friction.value,
+        "p_max_object": float(problem.p_max_object),
+        "p_max_finger": float(problem.p_max_finger),
+        "tau_max": np.asarray(problem.tau_max).tolist(),
+        "rews": {"vertices": np.asarray(problem.rews).tolist()},
+    })
+    if problem.model is ContactModel.SOFT:
+        case["mu_m"] = float(problem.mu_m)
+    if problem.stiffness is not None:
+        case["stiffness"] = np.asarray(problem.stiffness).tolist()
+    case["contacts"] = [{
+        "finger": int(c.finger[i]), "position": np.asarray(c.position[i]).tolist(),
+        "normal": np.asarray(c.normal[i]).tolist(), "tangent": np.asarray(c.tangent[i]).tolist(),
+        "radius": None if float(c.curvature[i]) == 0 else 1.0 / float(c.curvature[i]),
+        "jacobian": np.asarray(c.jacobian[i]).tolist(),
+        "jacobian_dq": np.asarray(c.jacobian_dq[i]).tolist(),
+    } for i in range(c.num_contacts)]
+    return case

@@ -1,0 +1,63 @@
+"""Shared test set-up: float64 everywhere, and random grasp problems."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from jaxgrasp import frames, rews  # noqa: E402
+from jaxgrasp.types import ContactModel, Contacts, Formulation, GraspProblem  # noqa: E402
+
+
+def random_problem(seed, model="fpc", num_contacts=3, formulation="uncertain", p_max=0.002,
+                   load=1.0, cm=(0.004, 0.0, 0.004), radius=0.04, joints_per_finger=3,
+                   nmu_friction="equivalent", flat=False):
+    """Contacts spread around a sphere's equator with random finger Jacobians.
+
+    The Jacobians are random (not from a kinematic chain): the LP's algebra
+    does not need kinematic consistency, and random data exercise every term.
+    """
+    rng = np.random.default_rng(seed)
+    model = ContactModel(model)
+    base = np.linspace(0.0, 2 * np.pi, num_contacts, endpoint=False)
+    azimuth = base + rng.uniform(-0.25, 0.25, num_contacts)
+    elevation = rng.uniform(-0.3, 0.3, num_contacts)
+    outward = np.stack([np.cos(azimuth) * np.cos(elevation), np.sin(elevation),
+                        np.sin(azimuth) * np.cos(elevation)], axis=1)
+    position = radius * outward
+    normal = -outward
+    tangent = np.stack([np.asarray(frames.default_tangent(jnp.asarray(n))) for n in normal])
+    nq = joints_per_finger * num_contacts
+    r = model.wrench_dim
+    jacobian = np.zeros((num_contacts, r, nq))
+    jacobian_dq = np.zeros((num_contacts, 3, nq, nq))
+    mask = np.zeros((num_contacts, nq))
+    for c in range(num_contacts):
+        cols = slice(joints_per_finger * c, joints_per_finger * (c + 1))
+        jacobian[c, :, cols] = rng.normal(0.0, 0.04, (r, joints_per_finger))
+        if model is ContactModel.SOFT:
+            jacobian[c, 3, cols] = rng.normal(0.0, 1.0, joints_per_finger)
+        block = rng.normal(0.0, 0.04, (3, joints_per_finger, joints_per_finger))
+        jacobian_dq[c][:, cols, cols] = block
+        mask[c, cols] = 1.0
+    vertices = rews.unique_vertices(rews.load_vertices(load, [0.0, -1.0, 0.0], cm))
+    tau = np.tile([0.805] + [0.232] * (joints_per_finger - 1), num_contacts)
+    contacts = Contacts(
+        position=jnp.asarray(position), normal=jnp.asarray(normal),
+        tangent=jnp.asarray(tangent),
+        curvature=jnp.full(num_contacts, 0.0 if flat else 1.0 / radius),
+        jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
+        joint_mask=jnp.asarray(mask), finger=jnp.arange(num_contacts))
+    return GraspProblem(
+        contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau),
+        mu_s=jnp.asarray(0.5), mu_m=jnp.asarray(0.02 if model is ContactModel.SOFT else 0.0),
+        p_max_object=jnp.asarray(p_max), p_max_finger=jnp.asarray(p_max), model=model,
+        formulation=Formulation(formulation), nmu_friction=nmu_friction, facets=8)
+
+
+@pytest.fixture
+def make_problem():
+    return random_problem

@@ -1,0 +1,132 @@
+"""Grasp-case files: round trip, and a clear message for every kind of bad input."""
+
+import copy
+import pathlib
+import json
+
+import numpy as np
+import pytest
+
+from jaxgrasp import table2
+from jaxgrasp.case import CaseError, decode, parse_case, problem_to_case
+from jaxgrasp.solve import solve
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def soft_case():
+    return problem_to_case(table2.table2_problem("soft", "uncertain"), name="t2soft")
+
+
+@pytest.fixture(scope="module")
+def fpc_case():
+    return problem_to_case(table2.table2_problem("fpc", "uncertain"), name="t2fpc")
+
+
+def test_round_trip_gives_the_same_solution(soft_case):
+    direct = solve(table2.table2_problem("soft", "uncertain"))
+    loaded = solve(parse_case(json.loads(json.dumps(soft_case))))
+    assert float(loaded.rho) == pytest.approx(float(direct.rho), rel=1e-12)
+    np.testing.assert_allclose(loaded.readout.internal_wrenches,
+                               direct.readout.internal_wrenches, atol=1e-10)
+
+
+def test_committed_case_files_match_table2():
+    for model, formulation in table2.COLUMNS:
+        path = ROOT / "configs" / "cases" / f"table2_{model}_{formulation}.json"
+        with open(path) as f:
+            loaded = solve(parse_case(json.load(f)))
+        direct = solve(table2.table2_problem(model, formulation))
+        assert float(loaded.rho) == pytest.approx(float(direct.rho), rel=1e-10)
+
+
+def test_load_form_rews_equals_vertices(fpc_case):
+    case = copy.deepcopy(fpc_case)
+    case["rews"] = {"load": 1.0, "gravity": [0, -2.0, 0], "cm_deviation": [0.0, 0.0, 0.0]}
+    a = solve(parse_case(case))
+    b = solve(parse_case(fpc_case))
+    assert float(a.rho) == pytest.approx(float(b.rho), rel=1e-12)
+
+
+def mutate(case, path, value=None, delete=False):
+    case = copy.deepcopy(case)
+    target = case
+    for key in path[:-1]:
+        target = target[key]
+    if delete:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return case
+
+
+BAD = [
+    # (description, path, value, delete, expected field, fragment of the message)
+    ("missing field", ["mu_s"], None, True, "mu_s", "missing required field"),
+    ("missing contact field", ["contacts", 0, "jacobian"], None, True, "contacts[0].jacobian",
+     "missing"),
+    ("unknown field", ["friction"], 0.3, False, "friction", "unknown field"),
+    ("unknown contact field", ["contacts", 1, "force"], [1, 2, 3], False, "contacts[1].force",
+     "unknown field"),
+    ("wrong shape", ["contacts", 0, "position"], [0.0, 1.0], False, "contacts[0].position",
+     "expected shape (3)"),
+    ("wrong jacobian shape", ["contacts", 2, "jacobian"], [[0.0] * 9] * 3, False,
+     "contacts[2].jacobian", "expected shape (4, 9)"),
+    ("non-unit normal", ["contacts", 1, "normal"], [0.5, 0.0, 0.0], False, "contacts[1].normal",
+     "unit vector"),
+    ("zero normal", ["contacts", 1, "normal"], [0.0, 0.0, 0.0], False, "contacts[1].normal",
+     "got norm 0"),
+    ("tangent not orthogonal", ["contacts", 0, "tangent"], [0.6, 0.8, 0.0], False,
+     "contacts[0].tangent", "orthogonal"),
+    ("mu <= 0", ["mu_s"], 0.0, False, "mu_s", "> 0"),
+    ("negative mu_m", ["mu_m"], -0.1, False, "mu_m", "> 0"),
+    ("negative p_max", ["p_max_object"], -0.001, False, "p_max_object", ">= 0"),
+    ("negative torque", ["tau_max", 3], -1.0, False, "tau_max", "> 0"),
+    ("non-finite", ["contacts", 0, "position", 1], float("inf"), False, "contacts[0].position",
+     "finite"),
+    ("string number", ["mu_s"], "0.3", False, "mu_s", "expected a number"),
+    ("p_max >= 2 rad", ["p_max_object"], 0.08, False, "p_max_object", "below 2 * contacts[0].radius"),
+    ("soft without mu_m", ["mu_m"], None, True, "mu_m", "needs mu_m"),
+    ("empty rews", ["rews"], {}, False, "rews", "empty REWS"),
+    ("empty vertex list", ["rews"], {"vertices": []}, False, "rews.vertices", "non-empty"),
+    ("bad vertex length", ["rews"], {"vertices": [[0, -1, 0]]}, False, "rews.vertices",
+     "expected shape (n, 6)"),
+    ("bad enum", ["contact_model"], "hard", False, "contact_model", "expected one of"),
+    ("negative radius", ["contacts", 0, "radius"], -0.01, False, "contacts[0].radius", "> 0"),
+    ("bad facets", ["facets"], 2, False, "facets", "integer >= 3"),
+    ("stiffness length", ["stiffness"], [1.0, 2.0], False, "stiffness", "expected shape (9)"),
+    ("negative cm box", ["rews"], {"load": 1, "gravity": [0, -1, 0], "cm_deviation": [-1, 0, 0]},
+     False, "rews.cm_deviation", ">= 0"),
+]
+
+
+@pytest.mark.parametrize("what,path,value,delete,field,fragment", BAD, ids=[b[0] for b in BAD])
+def test_bad_input_names_field(soft_case, what, path, value, delete, field, fragment):
+    case = mutate(soft_case, path, value, delete)
+    with pytest.raises(CaseError) as err:
+        parse_case(case)
+    assert err.value.field == field
+    assert fragment in str(err.value)
+
+
+def test_too_few_contacts_have_no_internal_forces(fpc_case):
+    case = copy.deepcopy(fpc_case)
+    case["contacts"] = case["contacts"][:2]
+    with pytest.raises(CaseError, match="no internal forces"):
+        parse_case(case)
+
+
+def test_rank_deficient_contacts(fpc_case):
+    case = copy.deepcopy(fpc_case)
+    for i, x in enumerate([-0.04, 0.0, 0.04]):
+        case["contacts"][i]["position"] = [x, 0.0, 0.0]
+    with pytest.raises(CaseError, match="rank 5 < 6"):
+        parse_case(case)
+
+
+def test_nan_token_and_broken_json_are_refused():
+    with pytest.raises(CaseError, match="NaN is not a JSON number"):
+        decode('{"mu_s": NaN}')
+    with pytest.raises(CaseError, match="not valid JSON"):
+        decode('{"mu_s": 0.3,')

@@ -1,0 +1,77 @@
+"""The jaxgrasp command: solve (json / jsonl), table2, errors and exit codes."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from jaxgrasp import table2
+from jaxgrasp.cli import main
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CASES = ROOT / "configs" / "cases"
+
+
+def test_solve_json_has_result_fields(capsys):
+    assert main(["solve", str(CASES / "table2_fpc_uncertain.json"), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    for key in ("status", "rho", "gamma", "internal_wrenches", "joint_torques"):
+        assert key in record
+    paper = table2.PAPER[("fpc", "uncertain")]["wrenches"]
+    assert record["internal_wrenches"][0][0] == pytest.approx(paper[0][0], rel=5e-3)
+    assert len(record["internal_wrenches"]) == 3 and len(record["joint_torques"]) == 9
+
+
+def test_solve_summary_is_readable(capsys):
+    assert main(["solve", str(CASES / "table2_soft_uncertain.json")]) == 0
+    out = capsys.readouterr().out
+    assert "rho* =" in out and "phi [Nm]" in out and "status:" in out
+
+
+def test_jsonl_bad_line_gets_its_own_record(tmp_path, capsys):
+    lines = (CASES / "table2_all.jsonl").read_text().splitlines()
+    bad = json.loads(lines[0])
+    bad["mu_s"] = -1
+    path = tmp_path / "mixed.jsonl"
+    path.write_text("\n".join([lines[1], json.dumps(bad), "{not json", lines[3]]) + "\n")
+    assert main(["solve", str(path), "--json"]) == 1
+    records = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
+    assert [r["line"] for r in records] == [1, 2, 3, 4]
+    assert records[0]["status"] in ("graspable", "cannot_grasp")
+    assert records[1]["status"] == "invalid_input" and "field 'mu_s'" in records[1]["error"]
+    assert "line 2" in records[1]["error"]
+    assert "not valid JSON" in records[2]["error"]
+    expected = main(["solve", str(CASES / "table2_soft_conventional.json"), "--json"])
+    single = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert expected == 0 and records[3]["rho"] == pytest.approx(single["rho"], rel=1e-12)
+
+
+def test_bad_case_one_line_error_and_exit_code(tmp_path):
+    case = json.loads((CASES / "table2_fpc_uncertain.json").read_text())
+    case["contacts"][1]["normal"] = [0, 0, 0]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(case))
+    proc = subprocess.run([sys.executable, "-m", "jaxgrasp", "solve", str(path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().count("\n") == 0  # one line, no traceback
+    assert "field 'contacts[1].normal'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_missing_file_and_unknown_solver(capsys):
+    assert main(["solve", "no/such/case.json"]) == 1
+    assert "no such file" in capsys.readouterr().err
+    assert main(["solve", str(CASES / "table2_fpc_uncertain.json"), "--solver", "cplex"]) == 2
+    assert "expected one of" in capsys.readouterr().err
+
+
+def test_table2_prints_ours_beside_papers(capsys):
+    assert main(["table2"]) == 0
+    out = capsys.readouterr().out
+    assert "stand-in" in out and "3.1270" in out
+    assert main(["table2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    ours = result["fpc/uncertain"]["ours"]["internal_wrenches"]
+    assert ours[0][0] == pytest.approx(3.127, rel=5e-3)

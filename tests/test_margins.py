@@ -1,0 +1,114 @@
+"""The margins (9)-(28), recomputed independently in numpy, and the provisional hand's
+Jacobians against finite differences."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import margins as margins_lib
+from jaxgrasp import table2
+from jaxgrasp.grasp import grasp_matrix, pseudo_inverse
+from jaxgrasp.provisional_hand import hand_for_contacts
+from jaxgrasp.types import ContactModel
+
+
+def test_normal_uncertainty_closed_form():
+    p, rad = 0.003, 0.038
+    theta, n_max = margins_lib.normal_uncertainty(jnp.array([1 / rad, 0.0]), p)
+    assert float(theta[0]) == pytest.approx(2 * np.arcsin(p / (2 * rad)))
+    # (10): the chord of angle theta on the unit circle is P / rad.
+    assert float(n_max[0]) == pytest.approx(np.sqrt(2 - 2 * np.cos(float(theta[0]))))
+    assert float(theta[1]) == 0.0 and float(n_max[1]) == 0.0  # flat face
+
+
+@pytest.mark.parametrize("model", ["fpc", "soft"])
+def test_margins_match_numpy_reference(model, make_problem):
+    problem = make_problem(3, model=model, num_contacts=3, p_max=0.003)
+    c = problem.contacts
+    model_e = ContactModel(model)
+    G = np.asarray(grasp_matrix(c.position, c.normal, model_e))
+    Gp = np.linalg.pinv(G)
+    m = margins_lib.compute_margins(problem, pseudo_inverse(jnp.asarray(G)))
+    r = model_e.wrench_dim
+    p_obj, p_fin = float(problem.p_max_object), float(problem.p_max_finger)
+    mu = float(problem.mu_s)
+    for i in range(3):
+        rad = 1.0 / float(c.curvature[i])
+        theta = 2 * np.arcsin(p_obj / (2 * rad))
+        mu_eq = np.tan(np.arctan(mu) - theta)
+        assert float(m.mu_eq[i]) == pytest.approx(mu_eq)
+        B = np.zeros((6, r))
+        B[3:, :3] = np.eye(3)
+        if model_e is ContactModel.SOFT:
+            B[3:, 3] = np.asarray(c.normal[i])
+        Xi_Gp = Gp[i * r:(i + 1) * r]
+        assert float(m.wrench_max[i]) == pytest.approx(np.linalg.norm(Xi_Gp @ B, 2) * p_obj)
+        J = np.asarray(c.jacobian[i, :3])
+        dJ = np.asarray(c.jacobian_dq[i])
+        for k in range(c.num_joints):
+            expected = 0.0
+            if c.joint_mask[i, k]:
+                expected = np.linalg.norm(dJ[:, k, :] @ np.linalg.pinv(J), 2) * p_obj + p_fin
+            assert float(m.jacobian_max[i, k]) == pytest.approx(expected, abs=1e-15)
+        if model_e is ContactModel.SOFT:
+            assert float(m.nmu_normal[i]) == pytest.approx(1 + mu_eq)
+            assert float(m.nmu_moment[i]) == pytest.approx(abs(1 / rad - mu_eq / float(problem.mu_m)))
+        else:
+            assert float(m.nmu_normal[i]) == pytest.approx(np.sqrt(1 + mu_eq**2))
+
+
+def test_nmu_original_option_uses_mu_s(make_problem):
+    problem = make_problem(4, model="soft", nmu_friction="original")
+    m = margins_lib.compute_margins(problem, jnp.eye(12, 6))
+    np.testing.assert_allclose(m.nmu_normal, 1 + 0.5)
+    curvature = np.asarray(problem.contacts.curvature)
+    np.testing.assert_allclose(m.nmu_moment, np.abs(curvature - 0.5 / 0.02))
+
+
+def test_conventional_margins_vanish(make_problem):
+    problem = make_problem(5, formulation="conventional", p_max=0.003)
+    m = margins_lib.compute_margins(problem, jnp.eye(9, 6))
+    np.testing.assert_allclose(m.wrench_max, 0.0)
+    np.testing.assert_allclose(m.jacobian_max, 0.0)
+    np.testing.assert_allclose(m.mu_eq, float(problem.mu_s))
+
+
+def _hand_and_posture():
+    positions = table2.contact_positions()
+    hand = hand_for_contacts(positions)
+    q = np.concatenate([f.reach(p) for f, p in zip(hand.fingers, positions)])
+    return hand, q, positions
+
+
+def test_provisional_hand_reaches_table2_contacts():
+    hand, q, positions = _hand_and_posture()
+    np.testing.assert_allclose(hand.tips(jnp.asarray(q)), positions, atol=1e-12)
+
+
+def test_provisional_hand_jacobians_match_finite_differences():
+    hand, q, positions = _hand_and_posture()
+    rng = np.random.default_rng(0)
+    q = q + rng.normal(0, 0.1, q.shape)
+    normals = -positions / np.linalg.norm(positions, axis=1, keepdims=True)
+    contacts = hand.contacts(q, normals, np.ones(3) / 0.038, ContactModel.SOFT, normals * 0)
+    h = 1e-6
+    for k in range(hand.num_joints):
+        dq = np.zeros_like(q)
+        dq[k] = h
+        fd = (np.asarray(hand.tips(jnp.asarray(q + dq))) - np.asarray(hand.tips(jnp.asarray(q - dq)))) / (2 * h)
+        np.testing.assert_allclose(contacts.jacobian[:, :3, k], fd, atol=1e-8)
+        jp = hand.contacts(q + dq, normals, np.ones(3), ContactModel.FPC, normals * 0).jacobian
+        jm = hand.contacts(q - dq, normals, np.ones(3), ContactModel.FPC, normals * 0).jacobian
+        np.testing.assert_allclose(contacts.jacobian_dq[:, :, :, k], (jp - jm) / (2 * h), atol=1e-7)
+    # Soft 4th row: n . omega, omega from finite differences of the distal link's rotation.
+    for i, finger in enumerate(hand.fingers):
+        qi = q[3 * i:3 * i + 3]
+        R = np.asarray(finger.distal_rotation(jnp.asarray(qi)))
+        for k in range(3):
+            dq = np.zeros(3)
+            dq[k] = h
+            dR = (np.asarray(finger.distal_rotation(jnp.asarray(qi + dq)))
+                  - np.asarray(finger.distal_rotation(jnp.asarray(qi - dq)))) / (2 * h)
+            W = dR @ R.T  # skew(omega)
+            omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
+            assert contacts.jacobian[i, 3, 3 * i + k] == pytest.approx(normals[i] @ omega, abs=1e-8)
