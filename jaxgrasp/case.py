@@ -172,10 +172,16 @@ def _parse_contact(obj, index, model, nq_expected):
     return finger, position, normal, tangent, curvature, jacobian, jacobian_dq
 
 
-def joint_mask_from_jacobians(jacobian, jacobian_dq):
-    """Joints on each contact's chain: those whose Jacobian column (or its q-derivative) is non-zero."""
+def joint_mask_from_jacobians(jacobian, jacobian_dq, finger):
+    """joint_mask (nc, nq): the joints of each contact's finger (the sum over j of (28)).
+
+    A joint belongs to a finger when it moves one of that finger's contacts: a
+    non-zero Jacobian column, or a non-zero q-derivative of it (which catches a
+    joint whose axis happens to pass through the contact at this posture).
+    """
     moves = np.any(jacobian != 0, axis=1) | np.any(jacobian_dq != 0, axis=(1, 3))
-    return moves.astype(float)
+    same_finger = finger[:, None] == finger[None, :]
+    return (same_finger.astype(float) @ moves.astype(float) > 0).astype(float)
 
 
 def parse_case(obj: Any) -> GraspProblem:
@@ -224,7 +230,7 @@ def parse_case(obj: Any) -> GraspProblem:
         position=jnp.asarray(position), normal=jnp.asarray(normal),
         tangent=jnp.asarray(tangent), curvature=jnp.asarray(curvature),
         jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
-        joint_mask=jnp.asarray(joint_mask_from_jacobians(jacobian, jacobian_dq)),
+        joint_mask=jnp.asarray(joint_mask_from_jacobians(jacobian, jacobian_dq, finger)),
         finger=jnp.asarray(finger))
     return GraspProblem(
         contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau_max),

@@ -98,7 +98,7 @@ def format_table(result: dict) -> str:
                 if k >= len(paper):
                     cells.append(f"{'':>26}")
                     continue
-                mine = "n/a" if ours is None else f"{ours[c][k]:.4f}"
+                mine = "n/a" if ours is None else f"{round(ours[c][k], 4) + 0.0:.4f}"
                 cells.append(f"{mine:>13}{paper[k]:>13.4f}")
             lines.append(f"{('C' + str(c + 1)) if k == 0 else '':3}{comp:>5}" + "".join(cells))
     cells = []

@@ -130,3 +130,20 @@ def test_nan_token_and_broken_json_are_refused():
         decode('{"mu_s": NaN}')
     with pytest.raises(CaseError, match="not valid JSON"):
         decode('{"mu_s": 0.3,')
+
+
+def test_joint_mask_groups_joints_by_finger():
+    from jaxgrasp.case import joint_mask_from_jacobians
+    jac = np.zeros((3, 3, 4))
+    jac[0, :, 0] = 1.0  # finger 0, contact 0 moves with joint 0
+    jac[1, :, 1] = 1.0  # finger 0, contact 1 moves with joint 1
+    jac[2, :, 2:] = 1.0  # finger 1 moves with joints 2, 3
+    dq = np.zeros((3, 3, 4, 4))
+    mask = joint_mask_from_jacobians(jac, dq, np.array([0, 0, 1]))
+    np.testing.assert_array_equal(mask, [[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 1, 1]])
+    # A zero column whose derivative is non-zero still counts as on the chain.
+    jac2 = jac.copy()
+    jac2[2, :, 3] = 0.0
+    dq[2, 0, 3, 2] = 0.5
+    mask = joint_mask_from_jacobians(jac2, dq, np.array([0, 1, 2]))
+    np.testing.assert_array_equal(mask[2], [0, 0, 1, 1])
