@@ -16,7 +16,7 @@ import numpy as np
 from . import margins as margins_lib
 from .lp import HiGHS, LPSolution, LPStatus
 from .program import GraspProgram, build_program
-from .types import Array, GraspProblem, Status, pytree_dataclass
+from .types import LP, Array, GraspProblem, Status, pytree_dataclass
 
 _build_one = jax.jit(build_program)
 _build_batch = jax.jit(jax.vmap(build_program))
@@ -61,15 +61,48 @@ _read_one = jax.jit(read_solution)
 _read_batch = jax.jit(jax.vmap(read_solution))
 
 
-def grasp_status(valid, friction_feasible, lp_status, rho):
-    """Status per grasp from the validity flags, the LP status and rho*."""
+# A phase-1 violation above VIOLATION_TOL * (1 + max|b|) means friction-infeasible.
+VIOLATION_TOL = 1e-7
+
+
+def feasibility_lp(lp: LP) -> LP:
+    """Phase 1 of a grasp LP: min t s.t. A_f gamma - t <= b_f, t >= 0 (bound).
+
+    A_f are the friction and normal-force rows, recognised by their zero
+    coefficient on rho (the last variable), which t replaces; the torque rows
+    (always satisfiable by a larger rho) are switched off (0 <= 0). t* is the
+    smallest uniform violation [N] of the (shifted) friction and normal rows:
+    0 when (29) has a solution, > 0 when it has none.
+    """
+    rows = lp.A[..., :, -1] == 0
+    A = jnp.where(rows[..., None], lp.A, 0.0)
+    A = A.at[..., :, -1].set(jnp.where(rows, -1.0, 0.0))
+    b = jnp.where(rows, lp.b, 0.0)
+    c = jnp.zeros_like(lp.c).at[..., -1].set(1.0)
+    return LP(c=c, A=A, b=b)
+
+
+def feasibility_bounds(lp: LP):
+    """(lower, upper) of the phase-1 LP: t >= 0, gamma free."""
+    n = lp.c.shape[-1]
+    lower = np.full(np.shape(lp.c), -np.inf)
+    lower[..., n - 1] = 0.0
+    return lower, np.full(np.shape(lp.c), np.inf)
+
+
+def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol):
+    """Status per grasp from the validity flags, the LP status, rho* and the
+    phase-1 violation (NaN where phase 1 was not run or did not converge)."""
     valid, feasible = np.asarray(valid, bool), np.asarray(friction_feasible, bool)
     lp_status, rho = np.asarray(lp_status), np.asarray(rho)
+    violation = np.asarray(violation)
     status = np.full(lp_status.shape, int(Status.NOT_CONVERGED))
     optimal = lp_status == LPStatus.OPTIMAL
     status[optimal & (rho <= 1.0)] = Status.GRASPABLE
     status[optimal & ~(rho <= 1.0)] = Status.CANNOT_GRASP
-    status[lp_status == LPStatus.PRIMAL_INFEASIBLE] = Status.FRICTION_INFEASIBLE
+    infeasible = ~optimal & ((violation > violation_tol)
+                             | (lp_status == LPStatus.PRIMAL_INFEASIBLE))
+    status[infeasible] = Status.FRICTION_INFEASIBLE
     status[lp_status == LPStatus.DUAL_INFEASIBLE] = Status.INVALID_INPUT
     status[~feasible] = Status.FRICTION_INFEASIBLE
     status[~valid] = Status.INVALID_INPUT
@@ -86,6 +119,7 @@ class GraspSolution:
     """
 
     status: Array  # () or (B,) int Status
+    violation: Array  # phase-1 violation [N]: 0 when (29) is feasible, > 0 friction-infeasible
     readout: Readout
     margins: margins_lib.Margins
     lp: LPSolution
@@ -127,6 +161,7 @@ class GraspSolution:
             "status": status.label,
             "message": status.message,
             "rho": float(out.rho) if solved else None,
+            "violation": None if np.isnan(self.violation) else float(self.violation),
             "gamma": arr(out.gamma),
             "internal_wrenches": arr(out.internal_wrenches),
             "contact_wrenches": arr(out.contact_wrenches),
@@ -145,11 +180,16 @@ class GraspSolution:
         }
 
 
-def solve(problem: GraspProblem, solver=None) -> GraspSolution:
+def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None" = None
+          ) -> GraspSolution:
     """Solve LP (29) (or (6), by problem.formulation) for one grasp or a batch.
 
     problem: a GraspProblem; a batch has a leading axis on every leaf.
-    solver: an LP solver (default: HiGHS, float64, the reference).
+    solver: an LP solver (default: HiGHS, float64, the reference; or PDHG).
+    warm_start: a previous GraspSolution of the same shape (a nearby LP, e.g.
+      the last posture-search step): its primal-dual point starts the solver.
+    Where the LP is not solved, phase 1 (`feasibility_lp`) measures how far the
+    grasp is from friction-feasible; a positive violation is friction_infeasible.
     Returns a GraspSolution with a Status per grasp.
     """
     solver = HiGHS() if solver is None else solver
@@ -157,10 +197,27 @@ def solve(problem: GraspProblem, solver=None) -> GraspSolution:
     program = (_build_batch if batched else _build_one)(problem)
     valid = np.asarray(program.valid)
     feasible = np.asarray(program.friction_feasible)
-    lp_solution = solver.solve(program.lp, mask=valid & feasible)
+    mask = valid & feasible
+    start = {}
+    if warm_start is not None:
+        start = {"x0": np.nan_to_num(np.asarray(warm_start.lp.x)),
+                 "y0": np.nan_to_num(np.asarray(warm_start.lp.y))}
+    lp_solution = solver.solve(program.lp, mask=mask, **start)
+    lp_status = np.asarray(lp_solution.status)
+    violation = np.where(mask, 0.0, np.nan)
+    retry = mask & (lp_status != LPStatus.OPTIMAL)
+    if np.any(retry):
+        phase1 = feasibility_lp(program.lp)
+        lower, upper = feasibility_bounds(phase1)
+        p1 = solver.solve(phase1, mask=retry, lower=lower, upper=upper)
+        p1_value = np.where(np.asarray(p1.status) == LPStatus.OPTIMAL,
+                            np.asarray(p1.objective), np.nan)
+        violation = np.where(retry, p1_value, violation)
+    scale = 1.0 + np.max(np.abs(np.asarray(program.lp.b)), axis=-1)
     x = jnp.asarray(np.nan_to_num(np.asarray(lp_solution.x)))
     readout = (_read_batch if batched else _read_one)(problem, program, x)
-    status = grasp_status(valid, feasible, lp_solution.status, readout.rho)
+    status = grasp_status(valid, feasible, lp_status, readout.rho, violation,
+                          VIOLATION_TOL * scale)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
 
     def hide_unsolved(a):
@@ -170,5 +227,6 @@ def solve(problem: GraspProblem, solver=None) -> GraspSolution:
 
     readout = jax.tree_util.tree_map(hide_unsolved, readout)
     return GraspSolution(status=status if batched else status.reshape(()),
+                         violation=violation if batched else violation.reshape(()),
                          readout=readout, margins=program.margins, lp=lp_solution,
                          num_rows=np.full(np.shape(status), program.num_rows))

@@ -6,9 +6,11 @@ immutable configuration objects; `SOLVERS` maps the CLI names to them.
 """
 
 from .highs import HiGHS
+from .ipm import IPM
+from .pdhg import PDHG
 from .solution import LPSolution, LPStatus
 
-SOLVERS = {"highs": HiGHS}
+SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM}
 
 
 def get_solver(name: str):
@@ -19,4 +21,4 @@ def get_solver(name: str):
         raise ValueError(f"solver: expected one of {sorted(SOLVERS)}, got {name!r}") from None
 
 
-__all__ = ["HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
+__all__ = ["IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]

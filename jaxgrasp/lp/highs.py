@@ -20,10 +20,12 @@ class HiGHS:
     method: str = "highs-ds"
     name: str = "highs"
 
-    def solve(self, lp: LP, mask=None) -> LPSolution:
+    def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
         """Solve one LP or a batch (leading axis) sequentially in float64.
 
         mask (batch,) bool: lanes to solve; the others get status SKIPPED.
+        lower, upper (batch, n) or (n,): bounds on x (default free). x0, y0 are
+        accepted for interface compatibility and ignored (simplex starts cold).
         """
         c, A, b = (np.asarray(a, dtype=np.float64) for a in (lp.c, lp.A, lp.b))
         single = c.ndim == 1
@@ -31,13 +33,16 @@ class HiGHS:
             c, A, b = c[None], A[None], b[None]
         batch, m, n = A.shape
         mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
+        lower = np.broadcast_to(-np.inf if lower is None else np.asarray(lower, float), (batch, n))
+        upper = np.broadcast_to(np.inf if upper is None else np.asarray(upper, float), (batch, n))
         x = np.full((batch, n), np.nan)
         y = np.full((batch, m), np.nan)
         objective = np.full(batch, np.nan)
         status = np.full(batch, int(LPStatus.SKIPPED))
         iterations = np.zeros(batch, int)
         for i in np.flatnonzero(mask):
-            res = linprog(c[i], A_ub=A[i], b_ub=b[i], bounds=(None, None), method=self.method)
+            bounds = np.stack([lower[i], upper[i]], axis=1)
+            res = linprog(c[i], A_ub=A[i], b_ub=b[i], bounds=bounds, method=self.method)
             status[i] = _STATUS.get(res.status, LPStatus.NOT_CONVERGED)
             iterations[i] = res.nit
             if res.status == 0:

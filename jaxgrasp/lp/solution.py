@@ -30,10 +30,16 @@ class LPStatus(enum.IntEnum):
 @pytree_dataclass
 class LPSolution:
     """x (.., n), y (.., m) >= 0 the multipliers of A x <= b (c + A^T y = 0 at
-    optimality), objective (..), status (..) int LPStatus, iterations (..)."""
+    optimality, for free x), objective (..), status (..) int LPStatus,
+    iterations (..); PDHG also reports its final residuals and whether the
+    polish was accepted."""
 
     x: Array
     y: Array
     objective: Array
     status: Array
     iterations: Array
+    primal_residual: Array | None = None  # ||(A x - b)+||_2 at the last check (PDHG)
+    dual_residual: Array | None = None
+    gap: Array | None = None
+    polished: Array | None = None  # bool: exact vertex after the active-set polish

@@ -1,0 +1,221 @@
+"""Batched dense primal-dual interior-point method (Mehrotra predictor-corrector).
+
+For min c.x s.t. A x <= b (bounds l <= x <= u become rows), with slacks
+s = b - A x >= 0 and multipliers y >= 0. Each iteration solves the n x n
+normal equations A^T (Y/S) A dx = rhs by Cholesky: for grasp LPs n is small
+(4 to 20) while m is tens to thousands, so an iteration costs about m n^2
+flops and 20-40 iterations reach 1e-10, where PDHG needs thousands of
+iterations of 4 m n flops. The end point lies near the analytic centre of the
+optimal face (strictly complementary), which is exactly what the active-set
+polish (`polish.py`) needs to return the exact vertex and duals.
+
+Termination uses the relative KKT criterion of `pdhg.kkt` with eps_abs,
+eps_rel; primal infeasibility is certified by a Farkas test on y / max(y)
+(y >= 0, A^T y ~ 0, b.y < 0), dual infeasibility by a ray test on x.
+Kernels are for one LP, vmapped; lanes freeze when done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..types import LP, Array, pytree_dataclass
+from .pdhg import kkt, prepare
+from .polish import polish
+from .solution import LPSolution, LPStatus
+
+
+@pytree_dataclass
+class IPMState:
+    x: Array
+    s: Array
+    y: Array
+    iterations: Array
+    status: Array
+    done: Array
+    primal_residual: Array
+    dual_residual: Array
+    gap: Array
+
+
+def with_bound_rows(lp: LP, lower, upper):
+    """The LP with finite bounds as extra rows (-x <= -l, x <= u); infinite ones are 0 <= 1."""
+    n = lp.c.shape[-1]
+    eye = jnp.eye(n, dtype=lp.A.dtype)
+    has_l, has_u = jnp.isfinite(lower), jnp.isfinite(upper)
+    A = jnp.concatenate([lp.A, -eye * has_l[:, None], eye * has_u[:, None]])
+    b = jnp.concatenate([lp.b, jnp.where(has_l, -lower, 1.0), jnp.where(has_u, upper, 1.0)])
+    return LP(c=lp.c, A=A, b=b)
+
+
+@dataclasses.dataclass(frozen=True)
+class IPM:
+    """Mehrotra predictor-corrector IPM, batched; immutable configuration.
+
+    eps_abs, eps_rel: KKT tolerances (of the Ruiz-scaled LP, as PDHG's are of
+    the unscaled one); max_iters; step_fraction: fraction to the boundary;
+    ruiz_iters: equilibration passes before solving; mu_floor: stop (and
+    polish) once the mean complementarity s.y/m falls below it (relative); regularization: relative diagonal added to the normal matrix;
+    polish: finish with the active-set polish; dtype: "float64"/"float32".
+    """
+
+    eps_abs: float | None = None  # default 1e-9 (float64), 1e-5 (float32)
+    eps_rel: float | None = None
+    max_iters: int = 80
+    mu_floor: float | None = None  # default 1e-13 (float64), 1e-6 (float32)
+    step_fraction: float = 0.995
+    ruiz_iters: int = 10
+    regularization: float = 1e-13
+    polish: bool = True
+    polish_tol: float | None = None
+    dtype: str | None = None
+    eps_infeasible: float = 1e-8
+    name: str = "ipm"
+
+    def tolerances(self, dtype):
+        """(eps_abs, eps_rel, mu_floor, polish_tol) for a dtype, defaults filled in."""
+        wide = jnp.dtype(dtype) == jnp.float64
+        pick = lambda v, d64, d32: v if v is not None else (d64 if wide else d32)  # noqa: E731
+        return (pick(self.eps_abs, 1e-9, 1e-5), pick(self.eps_rel, 1e-9, 1e-5),
+                pick(self.mu_floor, 1e-13, 1e-6), pick(self.polish_tol, 1e-9, 1e-5))
+
+    def init(self, lp: LP) -> IPMState:
+        """Mehrotra-style start: x = 0, slacks shifted positive, then balanced."""
+        A, b = lp.A, lp.b
+        m, n = A.shape
+        x = jnp.zeros(n, A.dtype)
+        s = b + jnp.maximum(-1.5 * jnp.min(b), 0.0)
+        y = jnp.ones(m, A.dtype)
+        s = s + 0.5 * (s @ y) / jnp.sum(y) + 1e-2
+        y = y + 0.5 * (s @ y) / jnp.sum(s)
+        big = jnp.full((), jnp.inf, A.dtype)
+        return IPMState(x=x, s=s, y=y, iterations=jnp.zeros((), jnp.int32),
+                        status=jnp.asarray(int(LPStatus.NOT_CONVERGED), jnp.int32),
+                        done=jnp.zeros((), bool), primal_residual=big, dual_residual=big, gap=big)
+
+    def _newton(self, lp, st, L, rc):
+        """Solve the reduced Newton system for a complementarity right-hand side rc."""
+        A = lp.A
+        rp = A @ st.x + st.s - lp.b
+        rd = lp.c + A.T @ st.y
+        rhs = -rd - A.T @ ((rc + st.y * rp) / st.s)
+        dx = jax.scipy.linalg.cho_solve((L, True), rhs)
+        ds = -rp - A @ dx
+        dy = (rc - st.y * ds) / st.s
+        return dx, ds, dy
+
+    def _max_step(self, v, dv):
+        ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+        return jnp.minimum(1.0, jnp.min(ratio))
+
+    def _step(self, lp: LP, st: IPMState) -> IPMState:
+        A = lp.A
+        m, n = A.shape
+        d = st.y / st.s
+        M = A.T @ (d[:, None] * A)
+        M = M + (self.regularization * jnp.trace(M) / n + jnp.finfo(A.dtype).tiny) * jnp.eye(
+            n, dtype=A.dtype)
+        L = jnp.linalg.cholesky(M)
+        mu = st.s @ st.y / m
+        # Predictor (affine scaling).
+        dx, ds, dy = self._newton(lp, st, L, -st.s * st.y)
+        a_p, a_d = self._max_step(st.s, ds), self._max_step(st.y, dy)
+        mu_aff = (st.s + a_p * ds) @ (st.y + a_d * dy) / m
+        sigma = (mu_aff / mu) ** 3
+        # Corrector.
+        rc = -st.s * st.y + sigma * mu - ds * dy
+        dx, ds, dy = self._newton(lp, st, L, rc)
+        a_p = self.step_fraction * self._max_step(st.s, ds)
+        a_d = self.step_fraction * self._max_step(st.y, dy)
+        x, s, y = st.x + a_p * dx, st.s + a_p * ds, st.y + a_d * dy
+        s = jnp.maximum(s, jnp.finfo(A.dtype).tiny)
+        y = jnp.maximum(y, jnp.finfo(A.dtype).tiny)
+        return st.replace(x=x, s=s, y=y, iterations=st.iterations + 1)
+
+    def _evaluate(self, lp, st):
+        eps_abs, eps_rel, mu_floor, _ = self.tolerances(lp.A.dtype)
+        free = jnp.full(lp.c.shape, -jnp.inf, lp.A.dtype)
+        primal, dual, gap, pobj, dobj = kkt(lp, st.x, st.y, free, -free)
+        converged = ((primal <= eps_abs + eps_rel * jnp.linalg.norm(lp.b))
+                     & (dual <= eps_abs + eps_rel * jnp.linalg.norm(lp.c))
+                     & (gap <= eps_abs + eps_rel * (jnp.abs(pobj) + jnp.abs(dobj))))
+        # Farkas ray from y, primal ray from x (both grow without bound on infeasible LPs).
+        yn = st.y / jnp.max(st.y)
+        farkas = ((lp.b @ yn < -self.eps_infeasible)
+                  & (jnp.max(jnp.abs(lp.A.T @ yn)) <= self.eps_infeasible * (1 + jnp.abs(lp.b @ yn))
+                     * jnp.max(jnp.abs(lp.A)))
+                  & (jnp.max(st.y) > 1e6 * (1 + jnp.max(jnp.abs(lp.c)))))
+        xs = jnp.max(jnp.abs(st.x))
+        xn = st.x / jnp.where(xs > 0, xs, 1.0)
+        ray = ((lp.c @ xn < -self.eps_infeasible)
+               & (jnp.max(lp.A @ xn) <= self.eps_infeasible * jnp.max(jnp.abs(lp.A)))
+               & (xs > 1e6 * (1 + jnp.max(jnp.abs(lp.b)))))
+        status = jnp.where(converged, int(LPStatus.OPTIMAL),
+                           jnp.where(farkas, int(LPStatus.PRIMAL_INFEASIBLE),
+                                     jnp.where(ray, int(LPStatus.DUAL_INFEASIBLE),
+                                               int(LPStatus.NOT_CONVERGED))))
+        # Past this complementarity the normal equations are too ill-conditioned
+        # to improve the point; stop and let the polish take the exact vertex.
+        stalled = st.s @ st.y / st.s.shape[0] <= mu_floor * (1.0 + jnp.abs(pobj))
+        return st.replace(status=status, done=converged | farkas | ray | stalled,
+                          primal_residual=primal, dual_residual=dual, gap=gap)
+
+    def solve_lane(self, lp: LP, lower=None, upper=None):
+        """Pure-JAX solve of one LP (jit/vmap-able)."""
+        n, m = lp.c.shape[-1], lp.b.shape[-1]
+        dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
+        lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
+        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else jnp.asarray(lower, dtype)
+        upper = jnp.full(n, jnp.inf, dtype) if upper is None else jnp.asarray(upper, dtype)
+        scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
+        ext = with_bound_rows(LP(c=scaled.c, A=scaled.A, b=scaled.b), scaled.lower, scaled.upper)
+
+        def body(st):
+            new = self._evaluate(ext, self._step(ext, st))
+            return jax.tree_util.tree_map(lambda o, nw: jnp.where(st.done, o, nw), st, new)
+
+        st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < self.max_iters), body,
+                                self._evaluate(ext, self.init(ext)))
+        x, y = st.x * scaled.col_scale, st.y[:m] * scaled.row_scale
+        status, polished = st.status, jnp.zeros((), bool)
+        if self.polish:
+            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3])
+            ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
+            x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
+            status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok
+        return LPSolution(x=x, y=y, objective=lp.c @ x, status=status, iterations=st.iterations,
+                          primal_residual=st.primal_residual, dual_residual=st.dual_residual,
+                          gap=st.gap, polished=polished)
+
+    def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
+        """Solve one LP or a batch (leading axis) in one jitted, vmapped call.
+
+        mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
+        an interior point); lower, upper: bounds on x.
+        """
+        single = np.ndim(lp.c) == 1
+        lp = jax.tree_util.tree_map(jnp.asarray, lp)
+        if single:
+            lp = jax.tree_util.tree_map(lambda a: a[None], lp)
+        batch, n = lp.c.shape
+        lower = jnp.broadcast_to(jnp.asarray(-np.inf if lower is None else lower, lp.A.dtype),
+                                 (batch, n))
+        upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
+                                 (batch, n))
+        out = _solve_batch(self, lp, lower, upper)
+        if mask is not None:
+            skip = ~jnp.asarray(np.asarray(mask, bool).reshape(batch))
+            out = out.replace(status=jnp.where(skip, int(LPStatus.SKIPPED), out.status))
+        if single:
+            out = jax.tree_util.tree_map(lambda a: a[0], out)
+        return out
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _solve_batch(cfg: IPM, lp, lower, upper):
+    return jax.vmap(cfg.solve_lane)(lp, lower, upper)
