@@ -1,23 +1,71 @@
-"""HiGHS (through scipy.optimize.linprog) as the float64 reference LP solver, one LP at a time."""
+"""HiGHS (highspy) as the float64 reference LP solver, one LP at a time on the CPU.
 
+HiGHS runs single-threaded (`threads = 1`): its worker pool, left running next
+to XLA's CPU thread pool, was seen to deadlock later JAX computations in the
+same process (scipy's linprog, which starts that pool, reproduces it).
+"""
+
+import contextlib
 import dataclasses
+import os
 
+import highspy
 import numpy as np
-from scipy.optimize import linprog
 
 from ..types import LP
 from .solution import LPSolution, LPStatus
 
-# scipy's linprog status codes -> LPStatus.
-_STATUS = {0: LPStatus.OPTIMAL, 1: LPStatus.NOT_CONVERGED, 2: LPStatus.PRIMAL_INFEASIBLE,
-           3: LPStatus.DUAL_INFEASIBLE, 4: LPStatus.NOT_CONVERGED}
+_INF = highspy.kHighsInf
+_STATUS = {
+    highspy.HighsModelStatus.kOptimal: LPStatus.OPTIMAL,
+    highspy.HighsModelStatus.kInfeasible: LPStatus.PRIMAL_INFEASIBLE,
+    highspy.HighsModelStatus.kUnbounded: LPStatus.DUAL_INFEASIBLE,
+}
+
+
+@contextlib.contextmanager
+def _stdout_silenced():
+    """HiGHS prints a banner on stdout (file descriptor 1) at its first construction."""
+    fd = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def _new_highs():
+    with _stdout_silenced():
+        h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    return h
+
+
+def _model(c, A, b, lower, upper):
+    m, n = A.shape
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, m
+    lp.col_cost_ = c
+    lp.col_lower_ = np.where(np.isfinite(lower), lower, -_INF)
+    lp.col_upper_ = np.where(np.isfinite(upper), upper, _INF)
+    lp.row_lower_ = np.full(m, -_INF)
+    lp.row_upper_ = b
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    nonzero = A != 0
+    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))]).astype(np.int32)
+    lp.a_matrix_.index_ = np.nonzero(nonzero)[1].astype(np.int32)
+    lp.a_matrix_.value_ = A[nonzero]
+    return lp
 
 
 @dataclasses.dataclass(frozen=True)
 class HiGHS:
-    """HiGHS dual simplex (`method`: scipy's 'highs', 'highs-ds' or 'highs-ipm')."""
+    """HiGHS simplex (`solver`: "simplex", "ipm" or "choose"), float64."""
 
-    method: str = "highs-ds"
+    solver: str = "simplex"
     name: str = "highs"
 
     def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
@@ -40,14 +88,20 @@ class HiGHS:
         objective = np.full(batch, np.nan)
         status = np.full(batch, int(LPStatus.SKIPPED))
         iterations = np.zeros(batch, int)
+        h = _new_highs()
+        h.setOptionValue("solver", self.solver)
         for i in np.flatnonzero(mask):
-            bounds = np.stack([lower[i], upper[i]], axis=1)
-            res = linprog(c[i], A_ub=A[i], b_ub=b[i], bounds=bounds, method=self.method)
-            status[i] = _STATUS.get(res.status, LPStatus.NOT_CONVERGED)
-            iterations[i] = res.nit
-            if res.status == 0:
-                x[i], objective[i] = res.x, res.fun
-                y[i] = -res.ineqlin.marginals  # scipy: d fun / d b_ub <= 0
+            h.clearModel()
+            h.passModel(_model(c[i], A[i], b[i], lower[i], upper[i]))
+            h.run()
+            code = _STATUS.get(h.getModelStatus(), LPStatus.NOT_CONVERGED)
+            status[i] = code
+            iterations[i] = h.getInfo().simplex_iteration_count
+            if code == LPStatus.OPTIMAL:
+                solution = h.getSolution()
+                x[i] = solution.col_value
+                y[i] = -np.asarray(solution.row_dual)  # HiGHS: <= 0 on active upper bounds
+                objective[i] = c[i] @ x[i]
         out = LPSolution(x=x, y=y, objective=objective, status=status, iterations=iterations)
         if single:
             out = LPSolution(x=x[0], y=y[0], objective=objective[0], status=status[0],

@@ -162,7 +162,9 @@ class PDHG:
     evaluations while iterating (0: only at the end; a lane whose polish is
     accepted stops there); polish_tol: its acceptance tolerance (default
     1e-9 float64, 1e-5 float32); dtype: "float64" or "float32" (default: the
-    LP's own); eps_infeasible: tolerance of the ray tests.
+    LP's own); eps_infeasible: tolerance of the ray tests; crossover: lanes
+    that end without an accepted polish (iteration limit) are re-solved by the
+    interior-point method (`ipm.IPM`) and polished, and `crossover` says which.
     """
 
     eps_abs: float = 1e-9
@@ -182,6 +184,7 @@ class PDHG:
     polish_tol: float | None = None
     dtype: str | None = None
     eps_infeasible: float = 1e-7
+    crossover: bool = True
     name: str = "pdhg"
 
     # ---- one lane -------------------------------------------------------
@@ -379,8 +382,22 @@ class PDHG:
             running = (~np.asarray(state.done)) & (np.asarray(state.iterations) < self.max_iters)
             active = np.flatnonzero(running & mask)
         x, y, obj, status, polished = _finish_batch(self, lp, state, lower, upper)
+        crossed = np.zeros(batch, bool)
+        if self.crossover:
+            crossed = mask & ~np.asarray(polished) & (
+                np.asarray(status) == int(LPStatus.NOT_CONVERGED))
+        if crossed.any():
+            from .ipm import IPM
+            lanes = jnp.asarray(np.flatnonzero(crossed))
+            sub = IPM(dtype=self.dtype).solve(_take(lp, lanes), lower=_take(lower, lanes),
+                                              upper=_take(upper, lanes))
+            x, y, obj = x.at[lanes].set(sub.x), y.at[lanes].set(sub.y), obj.at[lanes].set(
+                sub.objective)
+            status, polished = status.at[lanes].set(sub.status), polished.at[lanes].set(
+                sub.polished)
         status = jnp.where(jnp.asarray(mask), status, int(LPStatus.SKIPPED))
-        out = _solution(x, y, obj, status, state, polished)
+        out = _solution(x, y, obj, status, state, polished).replace(
+            crossover=jnp.asarray(crossed))
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)
         return out
@@ -389,7 +406,7 @@ class PDHG:
 def _solution(x, y, obj, status, st, polished):
     return LPSolution(x=x, y=y, objective=obj, status=status, iterations=st.iterations,
                       primal_residual=st.primal_residual, dual_residual=st.dual_residual,
-                      gap=st.gap, polished=polished)
+                      gap=st.gap, polished=polished, crossover=jnp.zeros_like(polished))
 
 
 def _bucket(n: int) -> int:

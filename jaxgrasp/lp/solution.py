@@ -43,3 +43,4 @@ class LPSolution:
     dual_residual: Array | None = None
     gap: Array | None = None
     polished: Array | None = None  # bool: exact vertex after the active-set polish
+    crossover: Array | None = None  # bool: PDHG handed the lane to the IPM (PDHG only)
