@@ -1,6 +1,6 @@
 """The `jaxgrasp` command: a thin layer over the Python API.
 
-  jaxgrasp solve CASE.json [--json] [--solver highs]
+  jaxgrasp solve CASE.json [--json] [--solver highs|pdhg|ipm]
   jaxgrasp solve CASES.jsonl --json        one JSON object per input line, in order
   jaxgrasp table2 [--json]                 the paper's Table II beside ours
 
@@ -63,10 +63,35 @@ def format_solution(label: str, record: dict) -> str:
     return "\n".join(lines)
 
 
+def shape_key(problem):
+    """Grasps with equal keys have equal LP shapes and can be solved as one batch."""
+    c = problem.contacts
+    return (problem.model, problem.formulation, problem.facets, problem.nmu_friction,
+            c.num_contacts, c.num_joints, problem.rews.shape[0], problem.stiffness is None)
+
+
+def solve_all(problems, solver):
+    """Solve a list of GraspProblems, batching those of one shape; records in input order."""
+    import jax
+    import jax.numpy as jnp
+
+    from .solve import solve
+
+    records = [None] * len(problems)
+    groups = {}
+    for i, problem in enumerate(problems):
+        groups.setdefault(shape_key(problem), []).append(i)
+    for members in groups.values():
+        batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[problems[i] for i in members])
+        solution = solve(batch, solver=solver)
+        for k, i in enumerate(members):
+            records[i] = solution[k].to_dict()
+    return records
+
+
 def cmd_solve(args) -> int:
     from .case import CaseError, decode, parse_case
     from .lp import get_solver
-    from .solve import solve
 
     try:
         solver = get_solver(args.solver)
@@ -76,26 +101,27 @@ def cmd_solve(args) -> int:
     if not os.path.exists(args.case):
         print(f"error: {args.case}: no such file", file=sys.stderr)
         return 1
-    failed = False
+    entries = []  # (label, line, problem or error message)
     for label, line, text in _cases(args.case):
         try:
-            problem = parse_case(decode(text))
+            entries.append((label, line, parse_case(decode(text))))
         except CaseError as e:
-            failed = True
-            message = f"{label}: {e}"
+            entries.append((label, line, f"{label}: {e}"))
+    valid = [i for i, e in enumerate(entries) if not isinstance(e[2], str)]
+    records = dict(zip(valid, solve_all([entries[i][2] for i in valid], solver)))
+    for i, (label, line, item) in enumerate(entries):
+        if isinstance(item, str):
             if args.json:
                 print(json.dumps({"case": args.case, "line": line, "status": "invalid_input",
-                                  "error": message}))
+                                  "error": item}))
             else:
-                print(f"error: {message}", file=sys.stderr)
-            continue
-        record = solve(problem, solver=solver).to_dict()
-        if args.json:
-            print(json.dumps({"case": args.case, "line": line, **record}))
+                print(f"error: {item}", file=sys.stderr)
+        elif args.json:
+            print(json.dumps({"case": args.case, "line": line, **records[i]}))
         else:
-            print(format_solution(label, record))
+            print(format_solution(label, records[i]))
             print()
-    return 1 if failed else 0
+    return 1 if len(valid) < len(entries) else 0
 
 
 def cmd_table2(args) -> int:
@@ -115,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("solve", help="solve LP (29)/(6) for a grasp case (.json) or cases (.jsonl)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases, one per line")
     p.add_argument("--json", action="store_true", help="print JSON (one object per case)")
-    p.add_argument("--solver", default="highs", help="LP solver: highs (default)")
+    p.add_argument("--solver", default="highs",
+                   help="LP solver: highs (default, float64 reference), pdhg, ipm")
     p.set_defaults(func=cmd_solve)
     p = sub.add_parser("table2", help="reproduce the paper's Table II (on a stand-in hand)")
     p.add_argument("--json", action="store_true", help="print JSON")

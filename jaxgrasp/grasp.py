@@ -47,9 +47,25 @@ def null_space(G):
     Also returns whether G has full row rank 6 (else the contact set cannot
     balance every external wrench and is reported as invalid input).
     """
-    _, s, vt = jnp.linalg.svd(G, full_matrices=True)
-    full_rank = s[-1] > RANK_RTOL * s[0]
-    return vt[G.shape[0]:].T, full_rank
+    s = jnp.linalg.svd(jax.lax.stop_gradient(G), compute_uv=False)
+    return null_basis(G), s[-1] > RANK_RTOL * s[0]
+
+
+@jax.custom_jvp
+def null_basis(G):
+    """E from the SVD of G. Its derivative is dE = -G+ dG E: the basis moves
+    with null(G) and does not rotate within it (E^T dE = 0), which keeps
+    G E = 0 and E^T E = I to first order. (Any smooth basis gives the same
+    rho*, which depends on E only through its span.)"""
+    _, _, vt = jnp.linalg.svd(G, full_matrices=True)
+    return vt[G.shape[0]:].T
+
+
+@null_basis.defjvp
+def _null_basis_jvp(primals, tangents):
+    (G,), (dG,) = primals, tangents
+    E = null_basis(G)
+    return E, -jnp.linalg.pinv(G) @ (dG @ E)
 
 
 def pseudo_inverse(G):

@@ -109,6 +109,14 @@ def compute_margins(problem: GraspProblem, G_pinv) -> Margins:
     )
 
 
+def column_norms(contacts):
+    """||[J_c^T]_k|| (nc, nq) on each contact's chain (0 elsewhere), with a
+    gradient that is finite at zero columns (other fingers' joints)."""
+    squared = jnp.sum(contacts.jacobian**2, axis=-2)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0) * contacts.joint_mask
+
+
 def normal_forces(normal, wrenches):
     """n_w,c = n_c . f_c for contact wrenches (..., nc, r) -> (..., nc)."""
     return jnp.einsum("...ca,ca->...c", wrenches[..., :3], normal)
@@ -126,7 +134,7 @@ def nmu_bound(margins: Margins, normal, wrenches):
 def torque_uncertainty(margins: Margins, contacts, wrenches):
     """(28): the bound on |Delta_p tau_k| (..., nq) for wrenches (..., nc, r)."""
     n_w = normal_forces(contacts.normal, wrenches)  # (..., nc)
-    column_norm = jnp.linalg.norm(contacts.jacobian, axis=-2) * contacts.joint_mask
+    column_norm = column_norms(contacts)
     jac_term = jnp.sqrt(1.0 + margins.mu_max**2) * jnp.einsum(
         "ck,...c->...k", margins.jacobian_max, n_w)
     wrench_coef = jnp.einsum("ck,c->k", column_norm, margins.wrench_max)

@@ -124,7 +124,7 @@ def uncertain_rows(problem: GraspProblem, margins) -> WrenchRows:
     normal_alpha = -grasp.block_diagonal(nbar[:, None, :])[:, 0, :]
 
     jac = stacked_jacobian(contacts)
-    column_norm = jnp.linalg.norm(contacts.jacobian, axis=1) * contacts.joint_mask
+    column_norm = margins_lib.column_norms(contacts)
     nmu_coef = jnp.einsum("ck,c->k", column_norm, margins.wrench_max)  # (nq,)
     normal_coef = jnp.sqrt(1.0 + margins.mu_max**2) * margins.jacobian_max  # (nc, nq)
     jacobian_term = jnp.einsum("ck,cr->kcr", normal_coef, nbar).reshape(nq, -1)

@@ -210,8 +210,18 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
         phase1 = feasibility_lp(program.lp)
         lower, upper = feasibility_bounds(phase1)
         p1 = solver.solve(phase1, mask=retry, lower=lower, upper=upper)
-        p1_value = np.where(np.asarray(p1.status) == LPStatus.OPTIMAL,
-                            np.asarray(p1.objective), np.nan)
+        p1_status, p1_value = np.asarray(p1.status), np.asarray(p1.objective, dtype=float)
+        # Phase 1 is feasible and bounded by construction: a lane the solver did
+        # not finish (or, in float32, misread as infeasible) is re-solved by the
+        # float64 IPM.
+        again = retry & (p1_status != LPStatus.OPTIMAL)
+        if np.any(again) and not isinstance(solver, HiGHS):
+            from .lp import IPM
+            p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
+                             mask=again, lower=lower, upper=upper)
+            p1_status = np.where(again, np.asarray(p2.status), p1_status)
+            p1_value = np.where(again, np.asarray(p2.objective), p1_value)
+        p1_value = np.where(p1_status == LPStatus.OPTIMAL, p1_value, np.nan)
         violation = np.where(retry, p1_value, violation)
     scale = 1.0 + np.max(np.abs(np.asarray(program.lp.b)), axis=-1)
     x = jnp.asarray(np.nan_to_num(np.asarray(lp_solution.x)))

@@ -61,3 +61,19 @@ def random_problem(seed, model="fpc", num_contacts=3, formulation="uncertain", p
 @pytest.fixture
 def make_problem():
     return random_problem
+
+
+def random_grasp_batch(model, num_contacts, count, seed):
+    """`count` random grasps of one shape, stacked: random P_max (scaled by
+    the radius: 0-12 mm at 40 mm), loads (0.2-4 N), CM boxes (0-30 mm), friction (0.12-0.9),
+    curvature radius (25-80 mm): a mix of graspable, over-limit and
+    friction-infeasible grasps."""
+    problems = []
+    for i in range(count):
+        r = np.random.default_rng(seed + i)
+        radius = r.uniform(0.025, 0.08)
+        p = random_problem(seed + i, model=model, num_contacts=num_contacts,
+                           p_max=r.uniform(0.0, 0.012) * radius / 0.04, load=r.uniform(0.2, 4.0),
+                           cm=(r.uniform(0, 0.03), 0.0, r.uniform(0, 0.03)), radius=radius)
+        problems.append(p.replace(mu_s=jnp.asarray(r.uniform(0.12, 0.9))))
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *problems)

@@ -75,3 +75,25 @@ def test_table2_prints_ours_beside_papers(capsys):
     result = json.loads(capsys.readouterr().out)
     ours = result["fpc/uncertain"]["ours"]["internal_wrenches"]
     assert ours[0][0] == pytest.approx(3.127, rel=5e-3)
+
+
+@pytest.mark.parametrize("solver", ["pdhg", "ipm"])
+def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
+    from conftest import random_problem
+    from jaxgrasp.case import problem_to_case
+
+    lines = (CASES / "table2_all.jsonl").read_text().splitlines()
+    for seed, (model, nc) in enumerate([("fpc", 4), ("soft", 4), ("fpc", 5), ("fpc", 3)]):
+        case = problem_to_case(random_problem(seed, model=model, num_contacts=nc, load=2.0 + seed))
+        lines.append(json.dumps(case))
+    path = tmp_path / "mixed.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["solve", str(path), "--json", "--solver", "highs"]) == 0
+    reference = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
+    assert main(["solve", str(path), "--json", "--solver", solver]) == 0
+    records = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
+    assert [r["line"] for r in records] == list(range(1, len(lines) + 1))
+    for ours, ref in zip(records, reference):
+        assert ours["status"] == ref["status"]
+        if ref["rho"] is not None:
+            assert ours["rho"] == pytest.approx(ref["rho"], rel=1e-7)

@@ -164,12 +164,13 @@ class PDHG:
     1e-9 float64, 1e-5 float32); dtype: "float64" or "float32" (default: the
     LP's own); eps_infeasible: tolerance of the ray tests; crossover: lanes
     that end without an accepted polish (iteration limit) are re-solved by the
-    interior-point method (`ipm.IPM`) and polished, and `crossover` says which.
+    interior-point method (`ipm.IPM`, in float64 when enabled) and polished, and
+    `crossover` says which.
     """
 
     eps_abs: float = 1e-9
     eps_rel: float = 1e-9
-    max_iters: int = 20000
+    max_iters: int = 5000
     check_every: int = 32
     round_iters: int = 512
     reflection: float = 1.0
@@ -261,8 +262,9 @@ class PDHG:
                           done=finished, primal_residual=primal, dual_residual=dual, gap=gap)
         if self.polish and self.polish_every:
             # Try the exact vertex early: once the active set is right, we are done.
+            # Windows 1, 1 + polish_every, ...: a warm start is polished at once.
             window = st.iterations // self.check_every
-            attempt = (window % self.polish_every == 0) & ~finished
+            attempt = (window % self.polish_every == 1 % self.polish_every) & ~finished
 
             def try_polish(new):
                 xp, yp, ok = polish(lp, xu, yu, lower, upper, self._polish_tol(lp))
@@ -371,8 +373,12 @@ class PDHG:
         # Lanes that are skipped start done.
         state = state.replace(done=state.done | jnp.asarray(~mask))
         active = np.flatnonzero(mask)
+        size = _bucket(active.size)
         while active.size:
-            size = _bucket(active.size)
+            # Compact only when the running lanes fit a bucket 8 times smaller
+            # (each bucket size is one compilation).
+            while size >= 8 * _bucket(active.size):
+                size //= 8
             idx = np.concatenate([active, np.full(size - active.size, active[0])])
             take = functools.partial(_take, idx=jnp.asarray(idx))
             sub = _run_batch(self, take(lp), take(scaled), take(state), take(lower), take(upper))
@@ -388,11 +394,18 @@ class PDHG:
                 np.asarray(status) == int(LPStatus.NOT_CONVERGED))
         if crossed.any():
             from .ipm import IPM
-            lanes = jnp.asarray(np.flatnonzero(crossed))
-            sub = IPM(dtype=self.dtype).solve(_take(lp, lanes), lower=_take(lower, lanes),
-                                              upper=_take(upper, lanes))
-            x, y, obj = x.at[lanes].set(sub.x), y.at[lanes].set(sub.y), obj.at[lanes].set(
-                sub.objective)
+            # The rescue runs in the widest float available: an IPM squares
+            # condition numbers, and float32 is not enough for it.
+            wide = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+            picked = np.flatnonzero(crossed)
+            padded = jnp.asarray(np.resize(picked, _bucket(picked.size)))  # few compilations
+            lanes = jnp.asarray(picked)
+            sub = IPM(dtype=jnp.dtype(wide).name).solve(
+                _take(lp, padded), lower=_take(lower, padded), upper=_take(upper, padded))
+            sub = jax.tree_util.tree_map(lambda a: a[:picked.size], sub)
+            x = x.at[lanes].set(sub.x.astype(x.dtype))
+            y = y.at[lanes].set(sub.y.astype(y.dtype))
+            obj = obj.at[lanes].set(sub.objective.astype(obj.dtype))
             status, polished = status.at[lanes].set(sub.status), polished.at[lanes].set(
                 sub.polished)
         status = jnp.where(jnp.asarray(mask), status, int(LPStatus.SKIPPED))
@@ -410,7 +423,7 @@ def _solution(x, y, obj, status, st, polished):
 
 
 def _bucket(n: int) -> int:
-    """Sub-batch sizes are powers of two (few compilations)."""
+    """The power of two at or above n (sub-batch sizes; few compilations)."""
     return 1 << max(0, int(np.ceil(np.log2(n))))
 
 

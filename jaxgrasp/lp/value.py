@@ -1,0 +1,60 @@
+"""The optimal value of an LP as a differentiable function of (c, A, b).
+
+By the envelope theorem, at a solution x*, y* (unique, strictly
+complementary) of min c.x s.t. A x <= b, the value v = c.x* has
+dv = dc . x* + y* . (dA x* - db); the solver's iterations are never
+differentiated. `optimal_value` carries this as a custom JVP, so jax.jvp,
+jax.grad and jax.vmap all work; the solver must be pure JAX (`IPM`, `PDHG`:
+their `solve_lane`) or is called through `jax.pure_callback` (`HiGHS`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..types import LP
+from .solution import LPSolution
+
+
+def _solve(solver, lp: LP) -> LPSolution:
+    if hasattr(solver, "solve_lane"):
+        return solver.solve_lane(lp)
+
+    def host(c, A, b):
+        out = solver.solve(LP(c=np.asarray(c), A=np.asarray(A), b=np.asarray(b)))
+        return (np.asarray(out.x, c.dtype), np.asarray(out.y, c.dtype),
+                np.asarray(out.objective, c.dtype), np.asarray(out.status, np.int32))
+
+    shapes = (jax.ShapeDtypeStruct(lp.c.shape, lp.c.dtype),
+              jax.ShapeDtypeStruct(lp.b.shape, lp.b.dtype),
+              jax.ShapeDtypeStruct((), lp.c.dtype), jax.ShapeDtypeStruct((), jnp.int32))
+    x, y, obj, status = jax.pure_callback(host, shapes, lp.c, lp.A, lp.b,
+                                          vmap_method="sequential")
+    return LPSolution(x=x, y=y, objective=obj, status=status, iterations=jnp.zeros((), jnp.int32))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _value(solver, c, A, b):
+    return _solve(solver, LP(c=c, A=A, b=b)).objective
+
+
+@_value.defjvp
+def _value_jvp(solver, primals, tangents):
+    c, A, b = primals
+    dc, dA, db = tangents
+    solution = _solve(solver, LP(c=c, A=A, b=b))
+    x = jax.lax.stop_gradient(solution.x)
+    y = jax.lax.stop_gradient(solution.y)
+    return solution.objective, dc @ x + y @ (dA @ x) - y @ db
+
+
+def optimal_value(lp: LP, solver):
+    """min c.x s.t. A x <= b for one LP, differentiable in (c, A, b) (envelope theorem).
+
+    NaN where the solver finds no optimum. Batch with jax.vmap.
+    """
+    return _value(solver, lp.c, lp.A, lp.b)

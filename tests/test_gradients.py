@@ -1,0 +1,109 @@
+"""d rho* / d(problem data) by the envelope theorem against central finite
+differences of HiGHS-solved rho*, on non-degenerate cases."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp.lp import HiGHS, IPM, PDHG
+from jaxgrasp.lp.value import optimal_value
+from jaxgrasp.program import build_program
+from jaxgrasp.sensitivity import rho_star
+from jaxgrasp.solve import solve
+
+from conftest import random_problem
+
+
+def non_degenerate(problem):
+    """Unique primal and dual solution: exactly n active rows, all with positive duals."""
+    lp = build_program(problem).lp
+    out = HiGHS().solve(lp)
+    if int(out.status) != 0:
+        return False
+    slack = np.asarray(lp.b) - np.asarray(lp.A) @ np.asarray(out.x)
+    active = slack <= 1e-9 * (1 + np.abs(np.asarray(lp.b)))
+    n = lp.c.shape[0]
+    return active.sum() == n and np.all(np.asarray(out.y)[active] > 1e-7) and np.linalg.matrix_rank(
+        np.asarray(lp.A)[active]) == n
+
+
+def cases():
+    found = []
+    for model in ("fpc", "soft"):
+        seed = 0
+        count = 0
+        while count < 2:
+            p = random_problem(100 + seed, model=model, p_max=0.002)
+            seed += 1
+            if non_degenerate(p):
+                found.append(pytest.param(p, id=f"{model}-{99 + seed}"))
+                count += 1
+    return found
+
+
+CASES = cases()
+
+FIELDS = {  # name: (getter, setter, finite-difference step)
+    "position": (lambda p: p.contacts.position,
+                 lambda p, v: p.replace(contacts=p.contacts.replace(position=v)), 1e-7),
+    "normal": (lambda p: p.contacts.normal,
+               lambda p, v: p.replace(contacts=p.contacts.replace(normal=v)), 1e-6),
+    "jacobian": (lambda p: p.contacts.jacobian,
+                 lambda p, v: p.replace(contacts=p.contacts.replace(jacobian=v)), 1e-7),
+    "jacobian_dq": (lambda p: p.contacts.jacobian_dq,
+                    lambda p, v: p.replace(contacts=p.contacts.replace(jacobian_dq=v)), 1e-6),
+    "mu_s": (lambda p: p.mu_s, lambda p, v: p.replace(mu_s=v), 1e-6),
+    "p_max_object": (lambda p: p.p_max_object, lambda p, v: p.replace(p_max_object=v), 1e-8),
+    "p_max_finger": (lambda p: p.p_max_finger, lambda p, v: p.replace(p_max_finger=v), 1e-8),
+    "rews": (lambda p: p.rews, lambda p, v: p.replace(rews=v), 1e-6),
+    "tau_max": (lambda p: p.tau_max, lambda p, v: p.replace(tau_max=v), 1e-6),
+}
+
+
+def highs_rho(problem):
+    return float(solve(problem).rho)
+
+
+@pytest.mark.parametrize("problem", CASES)
+@pytest.mark.parametrize("field", sorted(FIELDS))
+def test_directional_derivative_matches_finite_differences(problem, field):
+    get, put, h = FIELDS[field]
+    value = get(problem)
+    direction = jnp.asarray(np.random.default_rng(0).normal(size=np.shape(value)))
+    _, jvp = jax.jvp(lambda v: rho_star(put(problem, v)), (value,), (direction,))
+    fd = (highs_rho(put(problem, value + h * direction))
+          - highs_rho(put(problem, value - h * direction))) / (2 * h)
+    assert float(jvp) == pytest.approx(fd, rel=1e-5, abs=1e-9)
+
+
+def test_gradient_of_mu_m_soft():
+    problem = [c.values[0] for c in CASES if c.id.startswith("soft")][0]
+    grad = jax.grad(lambda v: rho_star(problem.replace(mu_m=v)))(problem.mu_m)
+    h = 1e-8
+    fd = (highs_rho(problem.replace(mu_m=problem.mu_m + h))
+          - highs_rho(problem.replace(mu_m=problem.mu_m - h))) / (2 * h)
+    assert float(grad) == pytest.approx(fd, rel=1e-5, abs=1e-9)
+
+
+def test_full_gradient_and_solver_independence():
+    problem = CASES[0].values[0]
+    f = lambda pos: rho_star(problem.replace(contacts=problem.contacts.replace(position=pos)))  # noqa
+    g_ipm = jax.grad(f)(problem.contacts.position)
+    g_pdhg = jax.grad(lambda pos: rho_star(problem.replace(
+        contacts=problem.contacts.replace(position=pos)), solver=PDHG()))(problem.contacts.position)
+    g_highs = jax.grad(lambda pos: rho_star(problem.replace(
+        contacts=problem.contacts.replace(position=pos)), solver=HiGHS()))(problem.contacts.position)
+    np.testing.assert_allclose(g_pdhg, g_ipm, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(g_highs, g_ipm, rtol=1e-6, atol=1e-9)
+
+
+def test_lp_value_gradient_in_lp_data():
+    """d v/d b = -y, d v/d c = x, d v/d A = y x^T at a non-degenerate optimum."""
+    lp = build_program(CASES[0].values[0]).lp
+    out = HiGHS().solve(lp)
+    gc, gA, gb = jax.grad(lambda c, A, b: optimal_value(lp.replace(c=c, A=A, b=b), IPM()),
+                          argnums=(0, 1, 2))(lp.c, lp.A, lp.b)
+    np.testing.assert_allclose(gb, -np.asarray(out.y), atol=1e-8)
+    np.testing.assert_allclose(gc, out.x, atol=1e-8)
+    np.testing.assert_allclose(gA, np.outer(out.y, out.x), atol=1e-8)

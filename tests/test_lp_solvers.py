@@ -1,0 +1,139 @@
+"""PDHG and IPM on generic LPs: optimality against HiGHS, bounds, infeasibility
+certificates, warm starts, frozen and masked lanes."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
+from jaxgrasp.types import LP
+
+
+def random_lp(seed, m=30, n=6, batch=None):
+    """Feasible, bounded LP: b = A x0 + slack, c = -A^T y0 with y0 >= 0 on a few rows."""
+    rng = np.random.default_rng(seed)
+    shape = () if batch is None else (batch,)
+    A = rng.normal(size=shape + (m, n))
+    x0 = rng.normal(size=shape + (n,))
+    b = np.einsum("...mn,...n->...m", A, x0) + rng.uniform(0.05, 1.0, shape + (m,))
+    y0 = rng.uniform(0.5, 1.5, shape + (m,)) * (rng.uniform(size=shape + (m,)) < 0.3)
+    c = -np.einsum("...mn,...m->...n", A, y0)
+    return LP(c=jnp.asarray(c), A=jnp.asarray(A), b=jnp.asarray(b))
+
+
+SOLVERS = [PDHG(crossover=False), IPM()]
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["pdhg", "ipm"])
+def test_optimal_value_and_duals_match_highs(solver):
+    lp = random_lp(0, batch=16)
+    ref = HiGHS().solve(lp)
+    out = solver.solve(lp)
+    assert np.all(np.asarray(out.status) == LPStatus.OPTIMAL)
+    assert np.all(np.asarray(out.polished))
+    np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-9, atol=1e-9)
+    y = np.asarray(out.y)
+    assert y.min() >= 0
+    stationarity = np.asarray(lp.c) + np.einsum("bmn,bm->bn", np.asarray(lp.A), y)
+    np.testing.assert_allclose(stationarity, 0.0, atol=1e-9)
+    assert np.max(np.einsum("bmn,bn->bm", np.asarray(lp.A), np.asarray(out.x)) - np.asarray(lp.b)) <= 1e-9
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["pdhg", "ipm"])
+def test_bounds(solver):
+    lp = random_lp(1, m=12, n=5, batch=4)
+    lower = jnp.asarray(np.tile([-0.2, -np.inf, 0.0, -1.0, -np.inf], (4, 1)))
+    upper = jnp.asarray(np.tile([0.3, 0.5, np.inf, 1.0, np.inf], (4, 1)))
+    ref = HiGHS().solve(lp, lower=lower, upper=upper)
+    out = solver.solve(lp, lower=lower, upper=upper)
+    assert np.all(np.asarray(out.status) == LPStatus.OPTIMAL)
+    np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-8, atol=1e-9)
+    x = np.asarray(out.x)
+    assert np.all(x >= np.asarray(lower) - 1e-9) and np.all(x <= np.asarray(upper) + 1e-9)
+
+
+def infeasible_lps():
+    # x1 <= -1 and -x1 <= -1 (x1 >= 1), |x2| <= 1: primal infeasible, dual feasible.
+    A = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    primal = LP(c=jnp.array([1.0, 0.0]), A=A, b=jnp.array([-1.0, -1.0, 1.0, 1.0]))
+    # min -x1 - x2 s.t. x2 <= 1, -x1 <= 0: x1 unbounded above, so the objective is.
+    dual = LP(c=jnp.array([-1.0, -1.0]), A=jnp.array([[0.0, 1.0], [-1.0, 0.0]]),
+              b=jnp.array([1.0, 0.0]))
+    return primal, dual
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["pdhg", "ipm"])
+def test_infeasibility_certificates(solver):
+    primal, dual = infeasible_lps()
+    assert int(HiGHS().solve(primal).status) == LPStatus.PRIMAL_INFEASIBLE
+    assert int(solver.solve(primal).status) == LPStatus.PRIMAL_INFEASIBLE
+    assert int(HiGHS().solve(dual).status) == LPStatus.DUAL_INFEASIBLE
+    assert int(solver.solve(dual).status) == LPStatus.DUAL_INFEASIBLE
+
+
+@pytest.mark.parametrize("polish_every,factor", [(4, 5), (0, 2)])
+def test_pdhg_warm_start_from_a_nearby_solution_is_much_faster(polish_every, factor):
+    """Default (early polish): the warm lane is polished at its first check. Pure
+    PDHG iterations (no polish until the end) gain less, but still >= 2x."""
+    lp = random_lp(2, m=150, n=12)
+    rng = np.random.default_rng(3)
+    nearby = lp.replace(b=lp.b + 1e-4 * jnp.asarray(rng.normal(size=lp.b.shape)))
+    solver = PDHG(crossover=False, polish_every=polish_every)
+    previous = solver.solve(nearby)
+    cold = solver.solve(lp)
+    warm = solver.solve(lp, x0=previous.x, y0=previous.y)
+    assert int(cold.status) == int(warm.status) == LPStatus.OPTIMAL
+    assert float(warm.objective) == pytest.approx(float(cold.objective), rel=1e-8)
+    assert int(warm.iterations) * factor <= int(cold.iterations)
+
+
+def test_pdhg_lanes_are_independent_and_frozen():
+    easy = random_lp(4, m=10, n=3)
+    hard = random_lp(5, m=80, n=8)
+    pad = lambda lp: LP(c=jnp.pad(lp.c, (0, 5)), A=jnp.pad(lp.A, ((0, 70), (0, 5))),  # noqa: E731
+                        b=jnp.pad(lp.b, (0, 70)))
+    lower = jnp.concatenate([jnp.full(3, -jnp.inf), jnp.zeros(5)])
+    upper = jnp.concatenate([jnp.full(3, jnp.inf), jnp.zeros(5)])
+    solver = PDHG(crossover=False, polish_every=0)
+    alone = solver.solve(pad(easy), lower=lower, upper=upper)
+    batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), pad(easy), hard)
+    together = solver.solve(batch, lower=jnp.stack([lower, jnp.full(8, -jnp.inf)]),
+                            upper=jnp.stack([upper, jnp.full(8, jnp.inf)]))
+    assert int(together.iterations[0]) == int(alone.iterations)
+    assert int(together.iterations[1]) != int(alone.iterations)
+    np.testing.assert_allclose(together.x[0], alone.x, rtol=1e-10, atol=1e-12)
+    assert float(alone.objective) == pytest.approx(float(HiGHS().solve(easy).objective), rel=1e-9)
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["pdhg", "ipm"])
+def test_masked_lanes_are_skipped(solver):
+    lp = random_lp(6, batch=3)
+    out = solver.solve(lp, mask=np.array([True, False, True]))
+    assert [int(s) for s in out.status] == [LPStatus.OPTIMAL, LPStatus.SKIPPED, LPStatus.OPTIMAL]
+
+
+def test_pure_jax_lane_solve_under_jit_matches_batch():
+    lp = random_lp(7)
+    for solver in SOLVERS:
+        lane = jax.jit(solver.solve_lane)(lp)
+        assert float(lane.objective) == pytest.approx(float(HiGHS().solve(lp).objective), rel=1e-9)
+
+
+def test_float32_pdhg_accuracy():
+    lp = random_lp(8, batch=8)
+    ref = HiGHS().solve(lp)
+    out = PDHG(dtype="float32").solve(lp)
+    assert out.x.dtype == jnp.float32
+    rel = np.abs(np.asarray(out.objective) - np.asarray(ref.objective)) / np.maximum(
+        1, np.abs(np.asarray(ref.objective)))
+    assert rel.max() <= 1e-4
+
+
+def test_configs_are_immutable():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PDHG().max_iters = 3
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        IPM().eps_rel = 1e-3

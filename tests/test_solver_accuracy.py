@@ -1,0 +1,67 @@
+"""PDHG and IPM against HiGHS on 500 random grasp LPs (FPC and soft, 3-5 contacts,
+random P_max, loads, CM boxes, friction): same status on every case, rho to 1e-7
+(float64) and 1e-4 (float32, on 99 %) relative."""
+
+import numpy as np
+import pytest
+
+from jaxgrasp.lp import IPM, PDHG
+from jaxgrasp.solve import solve
+from jaxgrasp.types import Status
+
+from conftest import random_grasp_batch
+
+GROUPS = [("fpc", 3, 100), ("fpc", 4, 100), ("fpc", 5, 100), ("soft", 3, 100), ("soft", 4, 80),
+          ("soft", 5, 20)]
+_REFERENCE = {}
+
+
+def reference(model, nc, count):
+    key = (model, nc, count)
+    if key not in _REFERENCE:
+        batch = random_grasp_batch(model, nc, count, 10000 * nc + (0 if model == "fpc" else 5000))
+        _REFERENCE[key] = (batch, solve(batch))
+    return _REFERENCE[key]
+
+
+def compare(solver, rtol, fraction):
+    counts = np.zeros(len(Status), int)
+    for group in GROUPS:
+        batch, ref = reference(*group)
+        out = solve(batch, solver=solver)
+        status, ref_status = np.asarray(out.status), np.asarray(ref.status)
+        np.testing.assert_array_equal(status, ref_status, err_msg=f"{group}")
+        solved = np.isin(ref_status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+        rho, ref_rho = np.asarray(out.rho)[solved], np.asarray(ref.rho)[solved]
+        err = np.abs(rho - ref_rho) / np.maximum(1.0, np.abs(ref_rho))
+        assert np.mean(err <= rtol) >= fraction, (group, err.max())
+        infeasible = ref_status == Status.FRICTION_INFEASIBLE
+        lp_infeasible = infeasible & ~np.isnan(np.asarray(ref.violation))
+        np.testing.assert_allclose(np.asarray(out.violation)[lp_infeasible],
+                                   np.asarray(ref.violation)[lp_infeasible], rtol=max(rtol, 1e-6))
+        counts += np.bincount(ref_status, minlength=len(Status))
+    assert counts.sum() >= 500
+    assert counts[Status.FRICTION_INFEASIBLE] >= 50 and counts[Status.CANNOT_GRASP] >= 50
+    assert counts[Status.GRASPABLE] >= 50
+
+
+def test_pdhg_float64_matches_highs():
+    compare(PDHG(), rtol=1e-7, fraction=1.0)
+
+
+def test_pdhg_float32_matches_highs():
+    compare(PDHG(dtype="float32"), rtol=1e-4, fraction=0.99)
+
+
+def test_ipm_float64_matches_highs():
+    compare(IPM(), rtol=1e-7, fraction=1.0)
+
+
+@pytest.mark.parametrize("group", GROUPS[:1])
+def test_phase_one_violation_is_zero_when_feasible(group):
+    batch, ref = reference(*group)
+    feasible = np.isin(np.asarray(ref.status), [Status.GRASPABLE, Status.CANNOT_GRASP])
+    np.testing.assert_array_equal(np.asarray(ref.violation)[feasible], 0.0)
+    assert np.all(np.asarray(ref.violation)[np.asarray(ref.status) == Status.FRICTION_INFEASIBLE]
+                  [~np.isnan(np.asarray(ref.violation)[np.asarray(ref.status)
+                                                        == Status.FRICTION_INFEASIBLE])] > 0)
