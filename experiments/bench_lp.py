@@ -18,6 +18,7 @@ import argparse
 import json
 import pathlib
 import platform
+import sys
 import time
 
 import jax
@@ -112,9 +113,17 @@ def main():
     parser.add_argument("--models", nargs="+", default=["fpc", "soft"])
     parser.add_argument("--highs-sample", type=int, default=256)
     parser.add_argument("--skip-mpax", action="store_true")
+    parser.add_argument("--tag", default="", help="suffix of the output file name")
     args = parser.parse_args()
     device = jax.devices()[0]
+    path = ROOT / "experiments" / "results" / f"bench_lp_{device.platform}{args.tag}.json"
     rows = []
+
+    def save():  # after every row: an interrupted run keeps what it measured
+        out = {"device": str(device), "platform": device.platform, "host": platform.node(),
+               "processor": platform.processor(), "command": " ".join(sys.argv), "rows": rows}
+        path.write_text(json.dumps(out, indent=1))
+
     for model in args.models:
         for size in args.sizes:
             lp = grasp_lps(model, size)
@@ -130,6 +139,7 @@ def main():
                          "iterations_p99": float(np.percentile(reference.iterations, 99)),
                          "max_rel_error": 0.0, "status_agreement": 1.0, "polished_fraction": None,
                          "lp_shape": list(lp.A.shape[1:])})
+            save()
             solvers = [
                 ("pdhg f64 polish", PDHG().solve),
                 ("pdhg f64 no polish", PDHG(polish=False, crossover=False, eps_abs=1e-7,
@@ -145,12 +155,9 @@ def main():
                 row = run_solver(name, fn, lp, reference, sample)
                 row.update(model=model, lp_shape=list(lp.A.shape[1:]))
                 rows.append(row)
+                save()
                 print(f"{model:5} B={size:6} {name:34} {row['time_per_lp_s'] * 1e6:10.1f} us/LP "
                       f"err {row['max_rel_error']} status {row['status_agreement']:.3f}", flush=True)
-    out = {"device": str(device), "platform": device.platform, "host": platform.node(),
-           "processor": platform.processor(), "rows": rows}
-    path = ROOT / "experiments" / "results" / f"bench_lp_{device.platform}.json"
-    path.write_text(json.dumps(out, indent=1))
     print()
     print(format_table(rows))
     print(f"\nwrote {path.relative_to(ROOT)}")

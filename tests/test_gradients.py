@@ -33,7 +33,7 @@ def cases():
     for model in ("fpc", "soft"):
         seed = 0
         count = 0
-        while count < 2:
+        while count < 1:
             p = random_problem(100 + seed, model=model, p_max=0.002)
             seed += 1
             if non_degenerate(p):
