@@ -17,8 +17,13 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp table2
 
+# The 500-LP solver-accuracy tests compile many programs; each runs in a
+# process of its own (see tests/conftest.py).
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest --ignore=tests/test_solver_accuracy.py
+	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float64
+	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float32
+	$(PY) -m pytest tests/test_solver_accuracy.py -k "ipm or phase_one"
 
 clean:
 	rm -rf $(VENV) build *.egg-info

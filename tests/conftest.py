@@ -77,3 +77,12 @@ def random_grasp_batch(model, num_contacts, count, seed):
                            cm=(r.uniform(0, 0.03), 0.0, r.uniform(0, 0.03)), radius=radius)
         problems.append(p.replace(mu_s=jnp.asarray(r.uniform(0.12, 0.9))))
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *problems)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop JAX's compiled executables after each test module: a whole-suite run
+    compiles hundreds of programs, and XLA:CPU's compiler was seen to abort late
+    in such a process."""
+    yield
+    jax.clear_caches()
