@@ -38,7 +38,3 @@ def unique_vertices(vertices, atol=1e-12):
             keep.append(v)
     return np.array(keep)
 
-
-def scaled(vertices, factor):
-    """A REWS scaled by a load factor (every constraint is homogeneous in it)."""
-    return jnp.asarray(vertices) * factor
