@@ -1,0 +1,326 @@
+"""MJCF hands: forward kinematics, fingertip points and contact Jacobians through MJX.
+
+A hand is an MJCF file loaded with mujoco and mirrored to MJX (`mjx.put_model`),
+so kinematics, Jacobians and dJ/dq are JAX functions of the posture q (and of
+the model's arrays, which the stand-in calibration differentiates). Kernels are
+written for one posture; batch them with `jax.vmap`.
+
+Fingertip convention (documented in the README):
+  * a geom or site whose name starts with ``fingertip`` marks a fingertip; the
+    rest of its name (after ``fingertip``, stripped of ``_``) names the finger;
+  * the geom/site must be a sphere (its radius is size[0]) or a capsule, whose
+    contact surface is its distal hemisphere (the end at +half-length along
+    its local z, the sphere of radius size[0] there);
+  * fingertips are ordered as the MJCF defines them (geoms, then sites).
+  * Hands whose MJCF has no such markers get them added at load time by a
+    registry entry (the Shadow hand: spheres fitted to the distal pads).
+Each finger's joints are the hinge/slide joints on the kinematic chain from
+the world to its fingertip body (shared joints such as a wrist belong to every
+finger). Torque limits come from the actuators' force ranges (the smaller of
+|lower|, |upper|; `gear` divides), joint stiffness K from position actuators'
+kp; both can be overridden by joint name.
+
+Units SI; positions in the hand's MJCF world frame unless a pose is applied.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+from importlib import resources
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+with contextlib.redirect_stdout(io.StringIO()):
+    # mujoco.mjx prints "Failed to import warp" on stdout when warp is absent.
+    from mujoco import mjx
+
+from .types import pytree_dataclass, static_field
+
+FINGERTIP_PREFIX = "fingertip"
+CONFIG_HANDS = Path(__file__).resolve().parents[1] / "configs" / "hands"
+
+
+class HandError(ValueError):
+    """A hand that cannot be used; names the field (or file) and what was expected."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+@pytree_dataclass
+class Hand:
+    """A hand model ready for batched kinematics.
+
+    model: the MJX model (a pytree: its arrays can be differentiated);
+    tip_body (nf,) body ids of the fingertip bodies; tip_center (nf, 3) the
+    fingertip sphere centres in their body frames [m]; tip_radius (nf,) [m];
+    tau_max (nq,) joint torque limits [N m]; stiffness (nq,) joint stiffness K
+    of (1) [N m / rad]; q_lower, q_upper (nq,) joint ranges; finger_joints
+    (nf, nq) 1 where joint k moves fingertip f.
+    Static: name, finger_names, joint_names, and the compiled MjModel (`mj`).
+    """
+
+    model: mjx.Model
+    tip_center: jax.Array
+    tip_radius: jax.Array
+    tau_max: jax.Array
+    stiffness: jax.Array
+    q_lower: jax.Array
+    q_upper: jax.Array
+    finger_joints: jax.Array
+    tip_body: tuple = static_field()
+    name: str = static_field()
+    finger_names: tuple = static_field()
+    joint_names: tuple = static_field()
+    mj: mujoco.MjModel = static_field(compare=False, hash=False)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def num_fingers(self) -> int:
+        return len(self.finger_names)
+
+    def finger_index(self, name: str) -> int:
+        if name not in self.finger_names:
+            raise HandError("finger", f"unknown finger {name!r}; this hand has {list(self.finger_names)}")
+        return self.finger_names.index(name)
+
+    def joint_vector(self, values: dict | None, default, field: str) -> np.ndarray:
+        """Per-joint array from `default` (nq,) with entries overridden by joint name."""
+        out = np.array(default, dtype=float)
+        for key, value in (values or {}).items():
+            if key not in self.joint_names:
+                raise HandError(f"{field}.{key}", f"unknown joint; joints are {list(self.joint_names)}")
+            out[self.joint_names.index(key)] = float(value)
+        return out
+
+    @property
+    def q_default(self) -> np.ndarray:
+        """The model's reference posture qpos0, clipped to the joint ranges."""
+        return np.clip(self.mj.qpos0, np.asarray(self.q_lower), np.asarray(self.q_upper))
+
+
+# ----------------------------------------------------------------- loading
+
+def _shadow_spec() -> mujoco.MjSpec:
+    path = resources.files("mujoco.mjx") / "test_data" / "shadow_hand" / "right_hand.xml"
+    spec = mujoco.MjSpec.from_file(str(path))
+    model = spec.compile()
+    for finger in ("th", "ff", "mf", "rf", "lf"):
+        body = f"rh_{finger}distal"
+        center, radius = _fit_pad_sphere(model, model.body(body).id)
+        spec.body(body).add_site(name=f"{FINGERTIP_PREFIX}_{finger}", pos=center,
+                                 size=[radius, 0, 0], type=mujoco.mjtGeom.mjGEOM_SPHERE)
+    return spec
+
+
+def _fit_pad_sphere(model: mujoco.MjModel, body_id: int, depth: float = 0.008):
+    """A sphere fitted (least squares) to the distal 8 mm of a body's collision mesh.
+
+    Used for hands whose fingertips are meshes (the Shadow hand's distal pads):
+    the vertices within `depth` of the mesh's far end along the body's +z.
+    """
+    points = []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] != body_id or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
+            continue  # visual only
+        mesh = model.geom_dataid[g]
+        start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        vert = model.mesh_vert[start:start + count]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        points.append(vert @ rot.reshape(3, 3).T + model.geom_pos[g])
+    if not points:
+        raise HandError("fingertip", f"body {model.body(body_id).name!r} has no collision mesh")
+    points = np.concatenate(points)
+    tip = points[points[:, 2] > points[:, 2].max() - depth]
+    # |p - c|^2 = r^2  <=>  2 p.c + (r^2 - |c|^2) = |p|^2, linear in (c, k).
+    A = np.column_stack([2 * tip, np.ones(len(tip))])
+    sol, *_ = np.linalg.lstsq(A, (tip**2).sum(1), rcond=None)
+    center = sol[:3]
+    radius = float(np.sqrt(sol[3] + center @ center))
+    return center, radius
+
+
+REGISTRY = {
+    "shadow": _shadow_spec,
+    "kanazawa_standin": lambda: mujoco.MjSpec.from_file(str(CONFIG_HANDS / "kanazawa_standin.xml")),
+}
+
+
+def _spec_from(source) -> tuple[str, mujoco.MjSpec]:
+    """(name, spec) for a registry name or an MJCF path."""
+    if isinstance(source, str) and source in REGISTRY:
+        return source, REGISTRY[source]()
+    path = Path(source)
+    if not path.is_file():
+        raise HandError("hand", f"{source!r} is neither a known hand {sorted(REGISTRY)} "
+                        "nor an MJCF file")
+    try:
+        return path.stem, mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # mujoco raises ValueError with the parser's message
+        raise HandError("hand", f"cannot load MJCF {str(path)!r}: {exc}") from exc
+
+
+def _fingertips(model: mujoco.MjModel):
+    """[(finger name, body id, centre in body frame, radius)] from the naming convention."""
+    tips = []
+    for kind, count, obj in ((mujoco.mjtObj.mjOBJ_GEOM, model.ngeom, model.geom),
+                             (mujoco.mjtObj.mjOBJ_SITE, model.nsite, model.site)):
+        for i in range(count):
+            name = mujoco.mj_id2name(model, kind, i) or ""
+            if not name.startswith(FINGERTIP_PREFIX):
+                continue
+            item = obj(i)
+            shape = int(item.type[0])
+            if shape == mujoco.mjtGeom.mjGEOM_SPHERE:
+                offset = np.zeros(3)
+            elif shape == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                offset = np.array([0.0, 0.0, item.size[1]])
+            else:
+                raise HandError(f"fingertip {name!r}", "expected a sphere or capsule geom/site")
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, item.quat)
+            center = item.pos + rot.reshape(3, 3) @ offset
+            finger = name[len(FINGERTIP_PREFIX):].strip("_") or name
+            tips.append((name, finger, int(item.bodyid[0]), center, float(item.size[0])))
+    return [t[1:] for t in tips]
+
+
+def _chain_joints(model: mujoco.MjModel, body_id: int) -> np.ndarray:
+    """(nq,) 1 for the joints on the chain from the world to `body_id`."""
+    mask = np.zeros(model.nq)
+    b = body_id
+    while b > 0:
+        for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
+            mask[model.jnt_qposadr[j]] = 1.0
+        b = model.body_parentid[b]
+    return mask
+
+
+def _actuated_limits(model: mujoco.MjModel):
+    """(tau_max, stiffness) per joint from the joint actuators' force ranges and kp."""
+    tau = np.full(model.nq, np.inf)
+    stiffness = np.zeros(model.nq)
+    for a in range(model.nu):
+        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+            continue
+        k = model.jnt_qposadr[model.actuator_trnid[a, 0]]
+        gear = abs(model.actuator_gear[a, 0])
+        if model.actuator_forcelimited[a]:
+            lo, hi = model.actuator_forcerange[a]
+            tau[k] = min(tau[k], min(abs(lo), abs(hi)) * gear)
+        is_position = (model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+                       and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+                       and model.actuator_biasprm[a, 1] == -model.actuator_gainprm[a, 0])
+        if is_position:
+            stiffness[k] += model.actuator_gainprm[a, 0] * gear**2
+    return tau, stiffness
+
+
+def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None) -> Hand:
+    """Load a hand by registry name ("kanazawa_standin", "shadow") or MJCF path.
+
+    tau_max / stiffness: {joint name: value} overrides of the actuator-derived
+    values. Every joint must be a hinge or slide (nq == nv) and end with a
+    finite, positive torque limit.
+    """
+    name, spec = _spec_from(source)
+    try:
+        mj = spec.compile()
+    except Exception as exc:
+        raise HandError("hand", f"MJCF {name!r} does not compile: {exc}") from exc
+    if mj.nq != mj.nv or np.any((mj.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
+                                | (mj.jnt_type == mujoco.mjtJoint.mjJNT_BALL)):
+        raise HandError("hand", f"{name!r}: only hinge and slide joints are supported (a fixed base)")
+    tips = _fingertips(mj)
+    if not tips:
+        raise HandError("hand", f"{name!r} has no fingertips: name sphere/capsule geoms or sites "
+                        f"'{FINGERTIP_PREFIX}_<finger>'")
+    joint_names = tuple(mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+                        for j in np.argsort(mj.jnt_qposadr))
+    tau, kp = _actuated_limits(mj)
+    hand = Hand(model=None, tip_center=None, tip_radius=None, tau_max=None, stiffness=None,
+                q_lower=None, q_upper=None, finger_joints=None, tip_body=(), name=name,
+                finger_names=tuple(t[0] for t in tips), joint_names=joint_names, mj=mj)
+    tau = hand.joint_vector(tau_max, tau, "tau_max")
+    kp = hand.joint_vector(stiffness, kp, "stiffness")
+    bad = [joint_names[k] for k in range(mj.nq) if not (np.isfinite(tau[k]) and tau[k] > 0)]
+    if bad:
+        raise HandError("tau_max", f"joints {bad} have no actuator force range; give tau_max "
+                        "overrides (positive N m) for them")
+    limited = mj.jnt_limited.astype(bool)
+    lower = np.where(limited, mj.jnt_range[:, 0], -np.inf)
+    upper = np.where(limited, mj.jnt_range[:, 1], np.inf)
+    mx = mjx.put_model(mj)
+    return hand.replace(
+        model=mx, tip_center=jnp.asarray(np.stack([t[2] for t in tips])),
+        tip_radius=jnp.asarray([t[3] for t in tips]), tau_max=jnp.asarray(tau),
+        stiffness=jnp.asarray(kp), q_lower=jnp.asarray(lower), q_upper=jnp.asarray(upper),
+        finger_joints=jnp.asarray(np.stack([_chain_joints(mj, t[1]) for t in tips])),
+        tip_body=tuple(t[1] for t in tips))
+
+
+# -------------------------------------------------------------- kinematics
+
+def kinematics(hand: Hand, q) -> mjx.Data:
+    """MJX forward kinematics and subtree centres of mass (what `mjx.jac` needs)."""
+    data = mjx.make_data(hand.model).replace(qpos=jnp.asarray(q, dtype=hand.model.body_pos.dtype))
+    data = mjx.kinematics(hand.model, data)
+    return mjx.com_pos(hand.model, data)
+
+
+def body_point(data: mjx.Data, body: int, local_point):
+    """World position of a point fixed in `body` (local coordinates)."""
+    return data.xpos[body] + data.xmat[body] @ local_point
+
+
+def tip_centers(hand: Hand, q):
+    """(nf, 3) world positions of the fingertip sphere centres at posture q."""
+    data = kinematics(hand, q)
+    return jnp.stack([body_point(data, b, hand.tip_center[i])
+                      for i, b in enumerate(hand.tip_body)])
+
+
+def tip_rotations(hand: Hand, q):
+    """(nf, 3, 3) world orientations of the fingertip bodies."""
+    data = kinematics(hand, q)
+    return jnp.stack([data.xmat[b] for b in hand.tip_body])
+
+
+def point_jacobians(hand: Hand, q, local_points):
+    """Translational and rotational Jacobians (nf, 3, nq) of body-fixed points.
+
+    local_points (nf, 3): one point per fingertip, in its body frame. The
+    translational rows are d(point)/dq (mj_jac's jacp); the rotational rows are
+    the body's angular velocity per joint velocity (jacr).
+    """
+    data = kinematics(hand, q)
+    rows = [mjx.jac(hand.model, data, body_point(data, b, local_points[i]), b)
+            for i, b in enumerate(hand.tip_body)]
+    jacp = jnp.stack([r[0].T for r in rows])
+    jacr = jnp.stack([r[1].T for r in rows])
+    return jacp, jacr
+
+
+def point_jacobian_dq(hand: Hand, q, local_points):
+    """(nf, 3, nq, nq) d jacp[f, a, k] / d q_l of body-fixed points (forward-mode AD)."""
+    return jax.jacfwd(lambda qq: point_jacobians(hand, qq, local_points)[0], argnums=0)(q)
+
+
+def world_to_local(hand: Hand, q, points):
+    """Body-frame coordinates (nf, 3) of world points (nf, 3), one per fingertip body."""
+    data = kinematics(hand, q)
+    return jnp.stack([data.xmat[b].T @ (points[i] - data.xpos[b])
+                      for i, b in enumerate(hand.tip_body)])

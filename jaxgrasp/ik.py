@@ -1,0 +1,78 @@
+"""Inverse kinematics: fingertip-centre targets to a posture (Levenberg-Marquardt, JAX).
+
+For one grasp: the active fingertips' sphere centres must reach `targets`
+(world frame, metres); joints that move no active fingertip stay at q0. Each
+iteration solves the damped normal equations (J^T J + lam I) dq = -J^T r over
+the free joints, projects q onto the joint ranges, and accepts the step only
+if the residual drops (then lam /= 3, else lam *= 4). A fixed number of
+iterations keeps the kernel vmappable and reverse-differentiable (unrolled).
+
+`IKResult.converged` is True only when every active target is met within
+`tol` (default 1e-7 m): an unreachable target reports failure with its
+residual instead of a bad posture.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import hand as hand_lib
+
+DEFAULT_TOL = 1e-7  # [m] worst fingertip-centre error accepted as "reached"
+
+
+class IKResult(NamedTuple):
+    """q (nq,) the posture; error (nf,) |tip centre - target| [m] (0 for inactive
+    fingertips); converged: every active error <= tol."""
+
+    q: jax.Array
+    error: jax.Array
+    converged: jax.Array
+
+
+def tip_targets(hand: hand_lib.Hand, points, outward_normals):
+    """Fingertip-centre targets (nf, 3) touching surface points (nf, 3):
+    centre = point + radius * outward normal of the object there."""
+    return points + hand.tip_radius[:, None] * outward_normals
+
+
+def free_joints(hand: hand_lib.Hand, active):
+    """(nq,) 1 for joints that move at least one active fingertip."""
+    return (jnp.asarray(active, dtype=hand.finger_joints.dtype) @ hand.finger_joints > 0)
+
+
+def solve_ik(hand: hand_lib.Hand, targets, active, q0, *, iterations: int = 60,
+             damping: float = 1e-3, tol: float = DEFAULT_TOL) -> IKResult:
+    """Posture putting the active fingertip centres at `targets` (nf, 3).
+
+    active (nf,) bool; q0 (nq,) start and value of the joints left free of
+    targets. Vmap over (targets, active, q0) for a batch.
+    """
+    active = jnp.asarray(active, dtype=bool)
+    weight = active.astype(targets.dtype)[:, None]
+    free = free_joints(hand, active).astype(targets.dtype)
+    lower = jnp.where(free > 0, hand.q_lower, q0)
+    upper = jnp.where(free > 0, hand.q_upper, q0)
+
+    def residual(q):
+        return ((hand_lib.tip_centers(hand, q) - targets) * weight).reshape(-1)
+
+    def step(_, state):
+        q, lam = state
+        r = residual(q)
+        jac = jax.jacfwd(residual)(q) * free[None, :]
+        hess = jac.T @ jac
+        scale = jnp.diag(hess) + 1e-12
+        dq = -jnp.linalg.solve(hess + lam * jnp.diag(scale) + jnp.diag(1.0 - free),
+                               jac.T @ r)
+        trial = jnp.clip(q + dq * free, lower, upper)
+        better = jnp.sum(residual(trial) ** 2) < jnp.sum(r**2)
+        return (jnp.where(better, trial, q), jnp.where(better, lam / 3.0, lam * 4.0))
+
+    q0 = jnp.clip(jnp.asarray(q0, dtype=targets.dtype), lower, upper)
+    q, _ = jax.lax.fori_loop(0, iterations, step, (q0, jnp.asarray(damping, targets.dtype)))
+    error = jnp.linalg.norm(residual(q).reshape(-1, 3), axis=1)
+    return IKResult(q=q, error=error, converged=jnp.all(error <= tol))
