@@ -3,7 +3,9 @@
     python experiments/bench_lp.py [--sizes 256 1024 4096] [--models fpc soft]
                                    [--highs-sample 256] [--skip-mpax]
 
-The LPs are the Table II grasp (38 mm cylinder, provisional hand) with random
+The LPs are the Table II grasp (38 mm cylinder, table2.table2_problem: the
+stand-in hand since v0.2; the results of v0.1 in the README used a provisional
+3-finger, 9-joint hand) with random
 loads (0.2-3 N), CM boxes (0-10 mm) and P_max (0-4 mm): LP (29), collapsed.
 For each size, in one run: PDHG float64 and float32 with and without polish,
 the batched IPM (float64), MPAX r2HPDHG vmapped (eps 1e-6), and HiGHS one LP

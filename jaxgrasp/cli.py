@@ -2,11 +2,16 @@
 
   jaxgrasp solve CASE.json [--json] [--solver highs|pdhg|ipm]
   jaxgrasp solve CASES.jsonl --json        one JSON object per input line, in order
-  jaxgrasp table2 [--json]                 the paper's Table II beside ours
+  jaxgrasp table2 [--json]                 the paper's Table II beside ours (stand-in hand)
+  jaxgrasp case --hand H --object O (--q Q | --keyframe K) [--fingers F,..] > case.json
+                                           the grasp case of a hand posture on an object
+  jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out FILE.jsonl
+                                           sample N contact sets, IK, rho* for each
 
 Exit status: 0 when every case was read and solved (whatever its grasp status),
 1 when some case had bad input (each gets its own error line or record),
-2 for a bad command line.
+2 for a bad command line (including a hand, object, finger or posture it names
+that cannot be used; the message names the option).
 """
 
 from __future__ import annotations
@@ -135,6 +140,159 @@ def cmd_table2(args) -> int:
     return 0
 
 
+class UsageError(ValueError):
+    """A command-line value that cannot be used (exit 2)."""
+
+
+def _floats(text: str, option: str, count: int | None = None):
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise UsageError(f"{option}: expected {count} numbers, got {len(values)}")
+    return values
+
+
+def _hand_object_fingers(args):
+    """(hand, object, finger indices) named by --hand, --object, --fingers."""
+    from . import hand as hand_lib
+    from . import objects
+
+    try:
+        hand = hand_lib.load_hand(args.hand)
+    except hand_lib.HandError as e:
+        raise UsageError(f"--hand: {e}") from None
+    try:
+        obj = objects.parse_object_spec(args.object)
+    except objects.ObjectError as e:
+        raise UsageError(f"--object: {e}") from None
+    try:
+        if args.fingers:
+            fingers = tuple(hand.finger_index(f.strip()) for f in args.fingers.split(","))
+        elif hand.name == "kanazawa_standin":
+            fingers = tuple(hand.finger_index(f) for f in ("thumb", "index", "middle"))
+        else:
+            fingers = tuple(range(hand.num_fingers))
+    except hand_lib.HandError as e:
+        raise UsageError(f"--fingers: {e}") from None
+    if len(set(fingers)) != len(fingers):
+        raise UsageError(f"--fingers: each finger once, got {args.fingers!r}")
+    return hand, obj, fingers
+
+
+def _problem_settings(args) -> dict:
+    """Keyword arguments of contacts.grasp_problem from the grasp options."""
+    for option in ("load", "mu_s", "p_max_object", "p_max_finger"):
+        if not getattr(args, option) > 0:
+            raise UsageError(f"--{option.replace('_', '-')}: expected a positive number")
+    if args.mu_m < 0 or args.facets < 3:
+        raise UsageError("--mu-m must be >= 0 and --facets >= 3")
+    gravity = _floats(args.gravity, "--gravity", 3)
+    if not any(gravity):
+        raise UsageError("--gravity: expected a nonzero direction")
+    return dict(model=args.model, formulation=args.formulation, load=args.load,
+                gravity=tuple(gravity), cm_deviation=tuple(_floats(args.cm_box, "--cm-box", 3)),
+                mu_s=args.mu_s, mu_m=args.mu_m, p_max_object=args.p_max_object,
+                p_max_finger=args.p_max_finger, facets=args.facets)
+
+
+def _usage_errors(command):
+    """Run a command, turning UsageError into 'error: ...' and exit status 2."""
+    def run(args):
+        try:
+            return command(args)
+        except UsageError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    return run
+
+
+@_usage_errors
+def cmd_case(args) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import contacts as contacts_lib
+    from .case import problem_to_case
+
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = _problem_settings(args)
+    if (args.q is None) == (args.keyframe is None):
+        raise UsageError("give the posture with exactly one of --q and --keyframe")
+    if args.keyframe is not None:
+        names = [hand.mj.key(k).name for k in range(hand.mj.nkey)]
+        if args.keyframe not in names:
+            raise UsageError(f"--keyframe: {hand.name!r} has keyframes {names}")
+        q = np.array(hand.mj.key(args.keyframe).qpos)
+    else:
+        q = np.array(_floats(args.q, "--q", hand.num_joints))
+    posture = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"])
+    for f, gap in zip(fingers, np.asarray(posture.signed_distance)):
+        if abs(gap) > 1e-4:
+            print(f"warning: fingertip {hand.finger_names[f]!r} is {gap * 1e3:+.2f} mm from the "
+                  "surface (contact assumed at the closest point)", file=sys.stderr)
+    problem = contacts_lib.grasp_problem(posture.contacts, hand, **settings)
+    case = problem_to_case(problem, name=f"{hand.name} on {args.object}")
+    print(json.dumps(case, indent=1 if args.pretty else None))
+    return 0
+
+
+@_usage_errors
+def cmd_candidates(args) -> int:
+    import time
+    from collections import Counter
+
+    from . import candidates
+    from .lp import get_solver
+
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = _problem_settings(args)
+    if args.n < 1:
+        raise UsageError("--n: expected a positive number of candidates")
+    try:
+        solver = get_solver(args.solver)
+    except ValueError as e:
+        raise UsageError(f"--solver: {e}") from None
+    start = time.perf_counter()
+    result = candidates.generate(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver)
+    elapsed = time.perf_counter() - start
+    records = result.records(hand)
+    with open(args.out, "w") as f:
+        for record in records:
+            f.write(json.dumps(record) + "\n")
+    counts = Counter(r["status"] for r in records)
+    solved = sorted((r["rho"], r["index"]) for r in records if r["rho"] is not None)
+    print(f"{args.n} candidates for {hand.name} fingers "
+          f"{[hand.finger_names[f] for f in fingers]} on {args.object} in {elapsed:.1f} s "
+          f"(solver {args.solver}); wrote {args.out}")
+    for status, count in sorted(counts.items()):
+        print(f"  {status:20s} {count}")
+    if solved:
+        print(f"  best rho* {solved[0][0]:.4f} (candidate {solved[0][1]})")
+    return 0
+
+
+def _grasp_options(p):
+    p.add_argument("--hand", default="kanazawa_standin",
+                   help="registry name (kanazawa_standin, shadow) or MJCF path")
+    p.add_argument("--object", default="cylinder:r=0.038,h=0.025",
+                   help="primitive spec (cylinder:r=..,h=.., box:x=..,y=..,z=.., sphere:r=.., "
+                   "capsule:r=..,h=..), a shipped mesh name or a mesh path")
+    p.add_argument("--fingers", help="comma-separated finger names (default: thumb,index,middle "
+                   "for the stand-in, else all)")
+    p.add_argument("--model", choices=["fpc", "soft"], default="fpc")
+    p.add_argument("--formulation", choices=["uncertain", "conventional"], default="uncertain")
+    p.add_argument("--load", type=float, default=1.0, help="load [N] (default 1)")
+    p.add_argument("--gravity", default="0,-1,0", help="load direction (default 0,-1,0)")
+    p.add_argument("--cm-box", default="0,0,0", help="CM uncertainty half-widths [m]")
+    p.add_argument("--mu-s", type=float, default=0.3)
+    p.add_argument("--mu-m", type=float, default=0.1, help="soft-finger mu_m [m]")
+    p.add_argument("--p-max-object", type=float, default=0.003, help="P°max [m]")
+    p.add_argument("--p-max-finger", type=float, default=0.003, help="P^F_max [m]")
+    p.add_argument("--facets", type=int, default=8)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -147,6 +305,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("table2", help="reproduce the paper's Table II (on a stand-in hand)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_table2)
+    p = sub.add_parser("case", help="write the grasp case of a hand posture on an object")
+    _grasp_options(p)
+    p.add_argument("--q", help="posture: comma-separated joint values (MJCF joint order)")
+    p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
+    p.add_argument("--pretty", action="store_true", help="indent the JSON")
+    p.set_defaults(func=cmd_case)
+    p = sub.add_parser("candidates", help="sample contact sets, IK, batched rho*")
+    _grasp_options(p)
+    p.add_argument("--n", type=int, default=4096)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .jsonl, one record per candidate")
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.set_defaults(func=cmd_candidates)
     return parser
 
 

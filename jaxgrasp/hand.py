@@ -104,6 +104,17 @@ class Hand:
         return out
 
     @property
+    def q_start(self) -> np.ndarray:
+        """IK start posture: the MJCF keyframe "ik_start" if any, else mid-range
+        (qpos0 for unlimited joints), so fingers start bent, away from the
+        straight-finger singularity."""
+        for k in range(self.mj.nkey):
+            if self.mj.key(k).name == "ik_start":
+                return np.array(self.mj.key(k).qpos)
+        lo, hi = np.asarray(self.q_lower), np.asarray(self.q_upper)
+        return np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), self.mj.qpos0)
+
+    @property
     def q_default(self) -> np.ndarray:
         """The model's reference posture qpos0, clipped to the joint ranges."""
         return np.clip(self.mj.qpos0, np.asarray(self.q_lower), np.asarray(self.q_upper))

@@ -2,9 +2,10 @@
 
 For one grasp: the active fingertips' sphere centres must reach `targets`
 (world frame, metres); joints that move no active fingertip stay at q0. Each
-iteration solves the damped normal equations (J^T J + lam I) dq = -J^T r over
+iteration solves the damped normal equations (J^T J + lam D) dq = -J^T r over
 the free joints, projects q onto the joint ranges, and accepts the step only
-if the residual drops (then lam /= 3, else lam *= 4). A fixed number of
+if the residual drops (then lam /= 3, else lam *= 4; D = diag(J^T J), lam
+kept in [1e-9, 1e8]). A fixed number of
 iterations keeps the kernel vmappable and reverse-differentiable (unrolled).
 
 `IKResult.converged` is True only when every active target is met within
@@ -22,6 +23,10 @@ import jax.numpy as jnp
 from . import hand as hand_lib
 
 DEFAULT_TOL = 1e-7  # [m] worst fingertip-centre error accepted as "reached"
+# Damping floors keep every step's system regular (singular postures, joints
+# that move no target), also for reverse-mode differentiation through the loop.
+MIN_DAMPING = 1e-9
+ABS_DAMPING = 1e-12  # [m^2]
 
 
 class IKResult(NamedTuple):
@@ -65,14 +70,17 @@ def solve_ik(hand: hand_lib.Hand, targets, active, q0, *, iterations: int = 60,
         r = residual(q)
         jac = jax.jacfwd(residual)(q) * free[None, :]
         hess = jac.T @ jac
-        scale = jnp.diag(hess) + 1e-12
-        dq = -jnp.linalg.solve(hess + lam * jnp.diag(scale) + jnp.diag(1.0 - free),
+        scale = jnp.diag(hess) + ABS_DAMPING
+        dq = -jnp.linalg.solve(hess + lam * jnp.diag(scale) + jnp.diag(1.0 - free + ABS_DAMPING),
                                jac.T @ r)
         trial = jnp.clip(q + dq * free, lower, upper)
         better = jnp.sum(residual(trial) ** 2) < jnp.sum(r**2)
-        return (jnp.where(better, trial, q), jnp.where(better, lam / 3.0, lam * 4.0))
+        lam = jnp.clip(jnp.where(better, lam / 3.0, lam * 4.0), MIN_DAMPING, 1e8)
+        return (jnp.where(better, trial, q), lam)
 
     q0 = jnp.clip(jnp.asarray(q0, dtype=targets.dtype), lower, upper)
     q, _ = jax.lax.fori_loop(0, iterations, step, (q0, jnp.asarray(damping, targets.dtype)))
-    error = jnp.linalg.norm(residual(q).reshape(-1, 3), axis=1)
+    squared = jnp.sum(residual(q).reshape(-1, 3) ** 2, axis=1)
+    positive = squared > 0  # a norm with a finite gradient at 0 (met targets)
+    error = jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
     return IKResult(q=q, error=error, converged=jnp.all(error <= tol))

@@ -7,17 +7,22 @@ P°max = P^Fmax = 3 mm, mu_s = 0.3, mu_m = 0.1 m, 8 facets, torque limits
 0.805 N m (proximal) and 0.232 N m (others).
 
 The columns are the internal wrenches E gamma* of (29) ("proposed") and (6)
-("normal"), for FPC and soft finger. rho depends on the hand: ours is a
-stand-in (the paper's hand kinematics are unpublished).
+("normal"), for FPC and soft finger. rho depends on the hand: the paper's
+hand kinematics are unpublished, so we use the calibrated MJCF STAND-IN
+`configs/hands/kanazawa_standin.xml` (thumb on C1, index on C2, middle on C3,
+posture from its "table2" keyframe).
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import jax.numpy as jnp
 import numpy as np
 
-from . import frames, rews
-from .provisional_hand import hand_for_contacts
+from . import contacts as contacts_lib
+from . import ik, objects
+from . import hand as hand_lib
 from .solve import solve
 from .types import ContactModel, Formulation, GraspProblem
 
@@ -44,27 +49,56 @@ COLUMNS = [("fpc", "uncertain"), ("fpc", "conventional"), ("soft", "uncertain"),
 COLUMN_NAMES = {"uncertain": "proposed (29)", "conventional": "normal (6)"}
 
 
+OBJECT_SPEC = "cylinder:r=0.038,h=0.025"  # axis along y (objects' default)
+STANDIN = "kanazawa_standin"
+STANDIN_FINGERS = ("thumb", "index", "middle")  # on C1, C2, C3
+# IK start for the Table II posture: abduction 0, both flexion joints bent.
+STANDIN_Q0 = np.tile([0.0, 0.4, 0.4], 4)
+
+
 def contact_positions():
     """C1, C2, C3 (3, 3) on the cylinder side at y = 0."""
     c30, s30 = np.cos(np.pi / 6), np.sin(np.pi / 6)
     return RADIUS * np.array([[-1.0, 0.0, 0.0], [c30, 0.0, -s30], [c30, 0.0, s30]])
 
 
-def table2_problem(model: str, formulation: str, hand=None) -> GraspProblem:
-    """The Table II grasp on `hand` (default: the provisional three-finger hand)."""
-    model, formulation = ContactModel(model), Formulation(formulation)
+@lru_cache(maxsize=None)
+def standin_hand() -> hand_lib.Hand:
+    """The calibrated 4-finger, 12-joint stand-in for the paper's hand (MJCF)."""
+    return hand_lib.load_hand(STANDIN)
+
+
+def cylinder():
+    return objects.parse_object_spec(OBJECT_SPEC)
+
+
+def standin_posture(hand: hand_lib.Hand, q0=STANDIN_Q0) -> ik.IKResult:
+    """IK posture putting the thumb, index and middle fingertips on C1, C2, C3."""
     positions = contact_positions()
-    normals = -positions / np.linalg.norm(positions, axis=1, keepdims=True)
-    tangents = np.stack([np.asarray(frames.default_tangent(jnp.asarray(n))) for n in normals])
-    hand = hand_for_contacts(positions) if hand is None else hand
-    q = np.concatenate([f.reach(p) for f, p in zip(hand.fingers, positions)])
-    contacts = hand.contacts(q, normals, np.full(3, 1.0 / RADIUS), model, tangents)
-    vertices = rews.unique_vertices(rews.load_vertices(LOAD, [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]))
-    return GraspProblem(
-        contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(hand.tau_max),
-        mu_s=jnp.asarray(MU_S), mu_m=jnp.asarray(MU_M if model is ContactModel.SOFT else 0.0),
-        p_max_object=jnp.asarray(P_MAX), p_max_finger=jnp.asarray(P_MAX),
-        model=model, formulation=formulation, facets=FACETS)
+    outward = positions / np.linalg.norm(positions, axis=1, keepdims=True)
+    fingers = [hand.finger_index(f) for f in STANDIN_FINGERS]
+    points = np.zeros((hand.num_fingers, 3))
+    normals = np.zeros((hand.num_fingers, 3))
+    points[fingers], normals[fingers] = positions, outward
+    targets = ik.tip_targets(hand, jnp.asarray(points), jnp.asarray(normals))
+    active = np.zeros(hand.num_fingers, bool)
+    active[fingers] = True
+    return ik.solve_ik(hand, targets, active, jnp.asarray(q0, dtype=targets.dtype), iterations=40)
+
+
+def table2_problem(model: str, formulation: str, hand=None, q=None) -> GraspProblem:
+    """The Table II grasp on `hand` (default: the stand-in MJCF hand) at posture
+    q (default: its "table2" keyframe)."""
+    model, formulation = ContactModel(model), Formulation(formulation)
+    hand = standin_hand() if hand is None else hand
+    if q is None:
+        q = hand.mj.key("table2").qpos
+    fingers = tuple(hand.finger_index(f) for f in STANDIN_FINGERS)
+    contacts = contacts_lib.posture_contacts(hand, jnp.asarray(q), cylinder(), fingers,
+                                             model).contacts
+    return contacts_lib.grasp_problem(
+        contacts, hand, model=model, formulation=formulation, load=LOAD, gravity=(0.0, -1.0, 0.0),
+        mu_s=MU_S, mu_m=MU_M, p_max_object=P_MAX, p_max_finger=P_MAX, facets=FACETS)
 
 
 def reproduce(hand=None) -> dict:
@@ -108,7 +142,9 @@ def format_table(result: dict) -> str:
         mine = entry["ours"]["status"] if rho is None else f"{rho:.4f}"
         cells.append(f"{mine:>13}{entry['paper']['rho']:>13.4f}")
     lines.append(f"{'rho':>8}" + "".join(cells))
-    lines += ["", "Note: rho depends on the hand. Ours is a provisional stand-in three-finger hand",
-              "(the paper's Kanazawa Hand kinematics are unpublished); the FPC 'proposed' forces",
-              "do not depend on the hand and should match the paper's to < 0.5 %."]
+    lines += ["", "Note: rho depends on the hand, and ours is a STAND-IN: the paper's Kanazawa Hand",
+              "kinematics are unpublished, so configs/hands/kanazawa_standin.xml (4 fingers,",
+              "12 joints, 0.805 / 0.232 N m) has dimensions fitted to the paper's four rho values",
+              "(experiments/calibrate_standin.py). The FPC 'proposed' forces do not depend on",
+              "the hand and should match the paper's to < 0.5 %."]
     return "\n".join(lines)

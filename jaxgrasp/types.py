@@ -67,6 +67,7 @@ class Status(enum.IntEnum):
     FRICTION_INFEASIBLE = 2
     INVALID_INPUT = 3
     NOT_CONVERGED = 4
+    UNREACHABLE = 5
 
     @property
     def label(self) -> str:
@@ -90,6 +91,9 @@ _STATUS_MESSAGES = {
     "is rank-deficient or it has no internal forces; add or move contacts.",
     Status.NOT_CONVERGED: "the LP solver stopped before its tolerance; raise "
     "max_iters or use the HiGHS reference solver.",
+    Status.UNREACHABLE: "inverse kinematics could not put the fingertips on the "
+    "contact targets (out of reach, joint limits or overlapping fingertips); "
+    "sample other contacts or start IK from another posture.",
 }
 
 

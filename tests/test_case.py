@@ -72,7 +72,7 @@ BAD = [
     ("wrong shape", ["contacts", 0, "position"], [0.0, 1.0], False, "contacts[0].position",
      "expected shape (3)"),
     ("wrong jacobian shape", ["contacts", 2, "jacobian"], [[0.0] * 9] * 3, False,
-     "contacts[2].jacobian", "expected shape (4, 9)"),
+     "contacts[2].jacobian", "expected shape (4, 12)"),
     ("non-unit normal", ["contacts", 1, "normal"], [0.5, 0.0, 0.0], False, "contacts[1].normal",
      "unit vector"),
     ("zero normal", ["contacts", 1, "normal"], [0.0, 0.0, 0.0], False, "contacts[1].normal",
@@ -95,7 +95,7 @@ BAD = [
     ("bad enum", ["contact_model"], "hard", False, "contact_model", "expected one of"),
     ("negative radius", ["contacts", 0, "radius"], -0.01, False, "contacts[0].radius", "> 0"),
     ("bad facets", ["facets"], 2, False, "facets", "integer >= 3"),
-    ("stiffness length", ["stiffness"], [1.0, 2.0], False, "stiffness", "expected shape (9)"),
+    ("stiffness length", ["stiffness"], [1.0, 2.0], False, "stiffness", "expected shape (12)"),
     ("negative cm box", ["rews"], {"load": 1, "gravity": [0, -1, 0], "cm_deviation": [-1, 0, 0]},
      False, "rews.cm_deviation", ">= 0"),
 ]

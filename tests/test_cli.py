@@ -21,7 +21,7 @@ def test_solve_json_has_result_fields(capsys):
         assert key in record
     paper = table2.PAPER[("fpc", "uncertain")]["wrenches"]
     assert record["internal_wrenches"][0][0] == pytest.approx(paper[0][0], rel=5e-3)
-    assert len(record["internal_wrenches"]) == 3 and len(record["joint_torques"]) == 9
+    assert len(record["internal_wrenches"]) == 3 and len(record["joint_torques"]) == 12
 
 
 def test_solve_summary_is_readable(capsys):
@@ -70,11 +70,14 @@ def test_missing_file_and_unknown_solver(capsys):
 def test_table2_prints_ours_beside_papers(capsys):
     assert main(["table2"]) == 0
     out = capsys.readouterr().out
-    assert "stand-in" in out and "3.1270" in out
+    assert "stand-in" in out.lower() and "3.1270" in out
     assert main(["table2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     ours = result["fpc/uncertain"]["ours"]["internal_wrenches"]
     assert ours[0][0] == pytest.approx(3.127, rel=5e-3)
+    # The shipped stand-in is calibrated: its four rho values within 5 % of the paper's.
+    for column in result.values():
+        assert column["ours"]["rho"] == pytest.approx(column["paper"]["rho"], rel=0.05)
 
 
 @pytest.mark.parametrize("solver", ["pdhg", "ipm"])

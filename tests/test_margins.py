@@ -1,5 +1,4 @@
-"""The margins (9)-(28), recomputed independently in numpy, and the provisional hand's
-Jacobians against finite differences."""
+"""The margins (9)-(28), recomputed independently in numpy."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +7,6 @@ import pytest
 from jaxgrasp import margins as margins_lib
 from jaxgrasp import table2
 from jaxgrasp.grasp import grasp_matrix, pseudo_inverse
-from jaxgrasp.provisional_hand import hand_for_contacts
 from jaxgrasp.types import ContactModel
 
 
@@ -71,44 +69,3 @@ def test_conventional_margins_vanish(make_problem):
     np.testing.assert_allclose(m.wrench_max, 0.0)
     np.testing.assert_allclose(m.jacobian_max, 0.0)
     np.testing.assert_allclose(m.mu_eq, float(problem.mu_s))
-
-
-def _hand_and_posture():
-    positions = table2.contact_positions()
-    hand = hand_for_contacts(positions)
-    q = np.concatenate([f.reach(p) for f, p in zip(hand.fingers, positions)])
-    return hand, q, positions
-
-
-def test_provisional_hand_reaches_table2_contacts():
-    hand, q, positions = _hand_and_posture()
-    np.testing.assert_allclose(hand.tips(jnp.asarray(q)), positions, atol=1e-12)
-
-
-def test_provisional_hand_jacobians_match_finite_differences():
-    hand, q, positions = _hand_and_posture()
-    rng = np.random.default_rng(0)
-    q = q + rng.normal(0, 0.1, q.shape)
-    normals = -positions / np.linalg.norm(positions, axis=1, keepdims=True)
-    contacts = hand.contacts(q, normals, np.ones(3) / 0.038, ContactModel.SOFT, normals * 0)
-    h = 1e-6
-    for k in range(hand.num_joints):
-        dq = np.zeros_like(q)
-        dq[k] = h
-        fd = (np.asarray(hand.tips(jnp.asarray(q + dq))) - np.asarray(hand.tips(jnp.asarray(q - dq)))) / (2 * h)
-        np.testing.assert_allclose(contacts.jacobian[:, :3, k], fd, atol=1e-8)
-        jp = hand.contacts(q + dq, normals, np.ones(3), ContactModel.FPC, normals * 0).jacobian
-        jm = hand.contacts(q - dq, normals, np.ones(3), ContactModel.FPC, normals * 0).jacobian
-        np.testing.assert_allclose(contacts.jacobian_dq[:, :, :, k], (jp - jm) / (2 * h), atol=1e-7)
-    # Soft 4th row: n . omega, omega from finite differences of the distal link's rotation.
-    for i, finger in enumerate(hand.fingers):
-        qi = q[3 * i:3 * i + 3]
-        R = np.asarray(finger.distal_rotation(jnp.asarray(qi)))
-        for k in range(3):
-            dq = np.zeros(3)
-            dq[k] = h
-            dR = (np.asarray(finger.distal_rotation(jnp.asarray(qi + dq)))
-                  - np.asarray(finger.distal_rotation(jnp.asarray(qi - dq)))) / (2 * h)
-            W = dR @ R.T  # skew(omega)
-            omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
-            assert contacts.jacobian[i, 3, 3 * i + k] == pytest.approx(normals[i] @ omega, abs=1e-8)

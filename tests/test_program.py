@@ -199,7 +199,7 @@ def test_two_point_contacts_have_no_internal_forces(make_problem):
 
 def test_desired_posture_offset_is_stiffness_scaled_internal_torque():
     problem = table2.table2_problem("fpc", "uncertain")
-    stiffness = jnp.linspace(2.0, 6.0, 9)
+    stiffness = jnp.linspace(2.0, 6.0, problem.contacts.num_joints)
     solution = solve(problem.replace(stiffness=stiffness))
     out = solution.readout
     J = np.asarray(problem.contacts.jacobian)

@@ -1,0 +1,240 @@
+"""Grasp candidates: contact sets sampled on an object, IK postures, batched rho*.
+
+One call takes a hand, an object and the fingers to use and returns, for n
+candidates: the sampled contact points, the IK posture, and the solved LP (29)
+(or (6)) with a status per candidate. The pipeline, all batched:
+
+1. `workspace_samples`: 32768 random postures in the joint ranges and their
+   fingertip centres, a sampled picture of each finger's workspace;
+   `reachable_pool`: for each finger, `pool` points sampled uniformly on the
+   object's surface (objects.sample_surface), kept where the finger can plausibly
+   touch them: the outward normal faces the finger's base (n_out . (base - s) > 0)
+   and the fingertip centre s + R_t n_out lies within 3 mm of a sampled
+   fingertip centre of that finger;
+2. `sample_contact_sets`: each candidate draws one pool point per finger; sets
+   whose fingertips would overlap (centres closer than the sum of their radii
+   plus 2 mm) are redrawn once and otherwise reported unreachable;
+3. IK (ik.solve_ik, vmapped), each finger starting from the sampled posture
+   whose fingertip lies nearest its target (shared joints from Hand.q_start);
+   candidates that IK cannot reach within 1e-7 m get status `unreachable`,
+   without numbers;
+4. contacts at the IK postures (contacts.posture_contacts, vmapped), grasp
+   problems, and one batched `solve`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import contacts as contacts_lib
+from . import hand as hand_lib
+from . import ik, objects
+from .solve import GraspSolution, solve
+from .types import Status
+
+WORKSPACE_SAMPLES = 32768  # random postures sampling each finger's workspace
+WORKSPACE_TOL = 0.003  # [m] a target this close to a sampled fingertip centre is kept
+OVERLAP_CLEARANCE = 0.002  # [m] between fingertip spheres of one candidate
+
+
+class CandidateSet(NamedTuple):
+    """points (n, nc, 3), outward normals (n, nc, 3) in the object frame; sampled
+    (n,) bool: a non-overlapping set was found."""
+
+    points: jax.Array
+    normals: jax.Array
+    sampled: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class CandidateResult:
+    """Everything about n candidates; `solution.status` already says
+    `unreachable` where IK failed (or no set was sampled)."""
+
+    fingers: tuple
+    points: np.ndarray
+    normals: np.ndarray
+    q: np.ndarray
+    ik_error: np.ndarray
+    reachable: np.ndarray
+    solution: GraspSolution
+    seconds: dict  # wall time per stage: sample, ik_contacts, lp (including compilation)
+
+    def records(self, hand: hand_lib.Hand):
+        """JSON-ready record per candidate."""
+        rho = np.asarray(self.solution.rho)
+        out = []
+        for i, status in enumerate(self.solution.statuses):
+            solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
+            out.append({
+                "index": i, "status": status.label, "message": status.message,
+                "rho": float(rho[i]) if solved else None,
+                "fingers": [hand.finger_names[f] for f in self.fingers],
+                "points": self.points[i].tolist(), "normals": self.normals[i].tolist(),
+                "q": self.q[i].tolist() if self.reachable[i] else None,
+                "ik_error": self.ik_error[i].tolist(),
+            })
+        return out
+
+
+def finger_bases(hand: hand_lib.Hand, rot, shift):
+    """(nf, 3) object-frame anchors of each finger's first own joint (at q_default)."""
+    data = hand_lib.kinematics(hand, jnp.asarray(hand.q_default))
+    shared = np.asarray(hand.finger_joints).sum(0) > 1
+    anchors = []
+    for f in range(hand.num_fingers):
+        own = np.flatnonzero((np.asarray(hand.finger_joints[f]) > 0) & ~shared)
+        joint = int(np.flatnonzero(hand.mj.jnt_qposadr == own[0])[0]) if own.size else 0
+        anchors.append(data.xanchor[joint])
+    return jnp.stack(anchors) @ rot.T + shift
+
+
+@jax.jit
+def _batched_tips(hand, qs):
+    return jax.vmap(lambda q: hand_lib.tip_centers(hand, q))(qs)
+
+
+class Workspace(NamedTuple):
+    """q (S, nq) random postures in the joint ranges; tips (S, nf, 3) their
+    fingertip centres in the object frame."""
+
+    q: jax.Array
+    tips: jax.Array
+
+
+def workspace_samples(hand: hand_lib.Hand, rot, shift, samples: int = WORKSPACE_SAMPLES,
+                      seed: int = 0) -> Workspace:
+    """Random postures (uniform in the joint ranges, +-pi where unlimited) and tips."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(hand.q_lower), np.asarray(hand.q_upper)
+    qs = rng.uniform(np.maximum(lo, -np.pi), np.minimum(hi, np.pi), (samples, hand.num_joints))
+    tips = _batched_tips(hand, qs)
+    return Workspace(q=jnp.asarray(qs), tips=tips @ rot.T + shift)
+
+
+def nearest_sample(workspace: Workspace, finger: int, targets):
+    """Index (m,) of the sampled posture whose fingertip `finger` is nearest each target (m, 3)."""
+    d2 = jnp.sum((targets[:, None, :] - workspace.tips[None, :, finger]) ** 2, axis=-1)
+    return jnp.argmin(d2, axis=1), jnp.sqrt(jnp.min(d2, axis=1))
+
+
+def reachable_pool(hand, obj, fingers, key, pool: int, workspace: Workspace, pose=None):
+    """Per finger, `pool` surface points (and normals) it can plausibly touch.
+
+    Returns points (nc, pool, 3), normals (nc, pool, 3), ok (nc, pool).
+    """
+    rot, shift = contacts_lib.hand_to_object(*(pose or (contacts_lib.IDENTITY,) * 2))
+    bases = finger_bases(hand, rot, shift)
+    points, normals = objects.sample_surface(obj, key, pool * len(fingers))
+    points = points.reshape(len(fingers), pool, 3)
+    normals = normals.reshape(len(fingers), pool, 3)
+    idx = np.asarray(fingers)
+    centers = points + hand.tip_radius[idx, None, None] * normals
+    facing = jnp.sum(normals * (bases[idx, None, :] - points), axis=-1) > 0
+    near = jnp.stack([nearest_sample(workspace, f, centers[c])[1] <= WORKSPACE_TOL
+                      for c, f in enumerate(fingers)])
+    return points, normals, facing & near
+
+
+def ik_start(hand: hand_lib.Hand, workspace: Workspace, fingers, centers):
+    """(n, nq) IK starts: each finger's own joints from its nearest workspace sample."""
+    n = centers.shape[0]
+    q0 = jnp.broadcast_to(jnp.asarray(hand.q_start), (n, hand.num_joints))
+    shared = np.asarray(hand.finger_joints).sum(0) > 1
+    for c, f in enumerate(fingers):
+        own = jnp.asarray((np.asarray(hand.finger_joints[f]) > 0) & ~shared)
+        sample = nearest_sample(workspace, f, centers[:, c])[0]
+        q0 = jnp.where(own[None, :], workspace.q[sample], q0)
+    return q0
+
+
+def sample_contact_sets(hand, fingers, pool_points, pool_normals, pool_ok, key, n: int
+                        ) -> CandidateSet:
+    """n contact sets: one pool point per finger, fingertips not overlapping."""
+    nc, pool = pool_ok.shape
+    logits = jnp.where(pool_ok, 0.0, -jnp.inf)
+    radius = hand.tip_radius[np.asarray(fingers)]
+
+    def draw(k):
+        pick = jax.random.categorical(k, logits, axis=-1, shape=(n, nc))
+        pts = jnp.take_along_axis(pool_points[None], pick[..., None, None], axis=2)[:, :, 0]
+        nrm = jnp.take_along_axis(pool_normals[None], pick[..., None, None], axis=2)[:, :, 0]
+        centers = pts + radius[None, :, None] * nrm
+        gap = jnp.linalg.norm(centers[:, :, None] - centers[:, None, :], axis=-1)
+        need = radius[:, None] + radius[None, :] + OVERLAP_CLEARANCE
+        clear = jnp.all((gap >= need) | jnp.eye(nc, dtype=bool), axis=(1, 2))
+        return pts, nrm, clear & jnp.all(jnp.any(pool_ok, axis=1))
+
+    k1, k2 = jax.random.split(key)
+    p1, n1, ok1 = draw(k1)
+    p2, n2, ok2 = draw(k2)
+    use2 = ~ok1 & ok2
+    return CandidateSet(points=jnp.where(use2[:, None, None], p2, p1),
+                        normals=jnp.where(use2[:, None, None], n2, n1), sampled=ok1 | ok2)
+
+
+@functools.partial(jax.jit, static_argnames=("fingers", "model", "iterations"))
+def ik_and_contacts(hand, obj, points, normals, starts, fingers, model, iterations):
+    """Batched IK to the contact sets (n, nc, 3) from `starts` (n, nq), then the
+    contacts at the reached postures."""
+    idx = jnp.asarray(fingers)
+    active = jnp.zeros(hand.num_fingers, bool).at[idx].set(True)
+
+    def one(points, normals, q0):
+        full_p = jnp.zeros((hand.num_fingers, 3)).at[idx].set(points)
+        full_n = jnp.zeros((hand.num_fingers, 3)).at[idx].set(normals)
+        result = ik.solve_ik(hand, ik.tip_targets(hand, full_p, full_n), active, q0,
+                             iterations=iterations)
+        return result, contacts_lib.posture_contacts(hand, result.q, obj, fingers, model).contacts
+
+    return jax.vmap(one)(points, normals, starts)
+
+
+def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings: dict, *,
+             seed: int = 0, pool: int = 256, solver=None, ik_iterations: int = 60
+             ) -> CandidateResult:
+    """Sample n contact sets for `fingers`, solve IK and LP (29)/(6) for each.
+
+    problem_settings: keyword arguments of `contacts.grasp_problem` (model,
+    formulation, REWS, friction, P_max...). Hand and object poses: identity
+    (the hand MJCF expressed in the object frame).
+    """
+    fingers = tuple(int(f) for f in fingers)
+    clock = time.perf_counter()
+    seconds = {}
+    key_pool, key_sets = jax.random.split(jax.random.PRNGKey(seed))
+    identity = contacts_lib.hand_to_object(contacts_lib.IDENTITY, contacts_lib.IDENTITY)
+    workspace = workspace_samples(hand, *identity, seed=seed)
+    pts, nrm, ok = reachable_pool(hand, obj, fingers, key_pool, pool, workspace)
+    sets = jax.block_until_ready(sample_contact_sets(hand, fingers, pts, nrm, ok, key_sets, n))
+    idx = jnp.asarray(fingers)
+    starts = ik_start(hand, workspace, fingers,
+                      sets.points + hand.tip_radius[idx][None, :, None] * sets.normals)
+    seconds["sample"], clock = time.perf_counter() - clock, time.perf_counter()
+    ik_result, contacts = ik_and_contacts(hand, obj, sets.points, sets.normals, starts, fingers,
+                                          problem_settings.get("model", "fpc"), ik_iterations)
+    reachable = np.asarray(ik_result.converged & sets.sampled)
+    seconds["ik_contacts"], clock = time.perf_counter() - clock, time.perf_counter()
+    problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
+    solution = solve(problem, solver=solver)
+    seconds["lp"] = time.perf_counter() - clock
+    status = np.where(reachable, np.asarray(solution.status), int(Status.UNREACHABLE))
+    hide = ~np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+
+    def hide_unreachable(a):
+        a = np.asarray(a, dtype=float)
+        return np.where(hide.reshape(hide.shape + (1,) * (a.ndim - 1)), np.nan, a)
+
+    solution = dataclasses.replace(
+        solution, status=status, readout=jax.tree_util.tree_map(hide_unreachable, solution.readout))
+    return CandidateResult(fingers=fingers, points=np.asarray(sets.points),
+                           normals=np.asarray(sets.normals), q=np.asarray(ik_result.q),
+                           ik_error=np.asarray(ik_result.error)[:, np.asarray(fingers)],
+                           reachable=reachable, solution=solution, seconds=seconds)

@@ -1,0 +1,131 @@
+"""Contacts of a hand posture on an object: the core's `Contacts` from (hand, q, object).
+
+For each chosen fingertip (a sphere of radius R_t centred at c(q)):
+  * the object's closest surface point s to c and its outward normal n_out;
+    the contact position is s and the contact normal n = -n_out (into the
+    object, as the core expects), with t1 = frames.default_tangent(n);
+  * the fingertip's signed distance to the surface, sd = SDF(c) - R_t
+    (negative: penetration), which the posture search penalises;
+  * the contact point on the fingertip, p_f = c - R_t n_out, held fixed in
+    the fingertip body: its Jacobian rows d p_f / dq (mj_jac's jacp) and, for
+    the soft finger, the spin row n . omega (jacr), and dJ/dq of the position
+    rows by forward-mode AD (the (26) term);
+  * curvature 1/rad at s (0 on flat faces), rad of (9).
+Everything is expressed in the object frame (origin at the estimated CM), the
+frame of the core's grasp problem. Poses are (position (3,), quaternion
+w, x, y, z (4,)) of the hand's MJCF world frame and of the object frame in a
+common world frame; both default to identity (the hand MJCF is already in the
+object frame, as the Table II stand-in is).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import frames, objects, rews
+from . import hand as hand_lib
+from .types import ContactModel, Contacts, GraspProblem
+
+
+class Pose(NamedTuple):
+    """position (3,) [m] and unit quaternion (w, x, y, z) (4,) of a frame in the world."""
+
+    position: jax.Array
+    quat: jax.Array
+
+
+IDENTITY = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+def quat_to_matrix(quat):
+    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = quat / jnp.linalg.norm(quat)
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+class PostureContacts(NamedTuple):
+    """contacts: the core's Contacts (object frame); signed_distance (nc,) [m]
+    fingertip surface to object surface (negative: penetration); tip_point (nc, 3)
+    the contact point on each fingertip (object frame)."""
+
+    contacts: Contacts
+    signed_distance: jax.Array
+    tip_point: jax.Array
+
+
+def hand_to_object(hand_pose: Pose, object_pose: Pose):
+    """(R, t) mapping hand-MJCF-frame points x to object-frame points R x + t."""
+    r_h, r_o = quat_to_matrix(jnp.asarray(hand_pose.quat)), quat_to_matrix(jnp.asarray(object_pose.quat))
+    rot = r_o.T @ r_h
+    shift = r_o.T @ (jnp.asarray(hand_pose.position) - jnp.asarray(object_pose.position))
+    return rot, shift
+
+
+@functools.partial(jax.jit, static_argnames=("fingers", "model"))
+def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: ContactModel,
+                     hand_pose: Pose = IDENTITY, object_pose: Pose = IDENTITY) -> PostureContacts:
+    """Contacts of fingertips `fingers` (static tuple of fingertip indices) at posture q
+    (jitted; vmap over q and the poses for a batch)."""
+    model = ContactModel(model)
+    idx = np.asarray(fingers)
+    rot, shift = hand_to_object(hand_pose, object_pose)
+    centers = hand_lib.tip_centers(hand, q) @ rot.T + shift          # object frame
+    radius = hand.tip_radius
+    surface = jax.vmap(lambda c: objects.closest_point(obj, c))(centers)
+    outward = surface.normal
+    signed = surface.distance - radius
+    tip_point_obj = centers - radius[:, None] * outward
+    # Body-fixed contact points on every fingertip (only `fingers` are kept).
+    tip_point_hand = (tip_point_obj - shift) @ rot
+    local = jax.lax.stop_gradient(hand_lib.world_to_local(hand, q, tip_point_hand))
+    jacp, jacr = hand_lib.point_jacobians(hand, q, local)
+    jacp = jnp.einsum("ab,fbk->fak", rot, jacp)[idx]
+    jac_dq = jnp.einsum("ab,fbkl->fakl", rot, hand_lib.point_jacobian_dq(hand, q, local))[idx]
+    normal = -outward[idx]
+    if model is ContactModel.SOFT:
+        spin = jnp.einsum("ca,ab,cbk->ck", normal, rot, jacr[idx])[:, None, :]
+        jacobian = jnp.concatenate([jacp, spin], axis=1)
+    else:
+        jacobian = jacp
+    points = surface.point[idx]
+    rad = jax.vmap(lambda p: objects.curvature_radius(obj, p))(points)
+    curvature = jnp.where(jnp.isinf(rad), 0.0, 1.0 / jnp.where(jnp.isinf(rad), 1.0, rad))
+    contacts = Contacts(
+        position=points, normal=normal, tangent=jax.vmap(frames.default_tangent)(normal),
+        curvature=curvature, jacobian=jacobian, jacobian_dq=jac_dq,
+        joint_mask=hand.finger_joints[idx], finger=jnp.asarray(idx))
+    return PostureContacts(contacts=contacts, signed_distance=signed[idx], tip_point=tip_point_obj[idx])
+
+
+def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
+                  formulation="uncertain", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
+                  cm_deviation=(0.0, 0.0, 0.0), mu_s: float = 0.3, mu_m: float = 0.1,
+                  p_max_object: float = 0.003, p_max_finger: float = 0.003, facets: int = 8,
+                  nmu_friction="equivalent", batch: int | None = None) -> GraspProblem:
+    """The core's GraspProblem for contacts from a posture (batch: leading size
+    of `contacts`, None for one grasp). The REWS is the load along `gravity`
+    with a CM box of half-widths `cm_deviation` [m]; tau_max and the joint
+    stiffness K come from the hand; mu_m is used by the soft-finger model only.
+    Defaults are the paper's Table II setting."""
+    model = ContactModel(model)
+    with jax.ensure_compile_time_eval():
+        vertices = jnp.asarray(rews.unique_vertices(rews.load_vertices(load, gravity, cm_deviation)))
+
+    def tile(a):
+        a = jnp.asarray(a)
+        return a if batch is None else jnp.broadcast_to(a, (batch,) + a.shape)
+
+    return GraspProblem(
+        contacts=contacts, rews=tile(vertices), tau_max=tile(hand.tau_max),
+        mu_s=tile(float(mu_s)), mu_m=tile(float(mu_m) if model is ContactModel.SOFT else 0.0),
+        p_max_object=tile(float(p_max_object)), p_max_finger=tile(float(p_max_finger)),
+        stiffness=tile(hand.stiffness) if np.all(np.asarray(hand.stiffness) > 0) else None,
+        model=model, formulation=formulation, facets=facets, nmu_friction=nmu_friction)

@@ -1,0 +1,935 @@
+"""Grasped objects: primitives and closed triangle meshes, queried in JAX.
+
+An object is a `GraspObject` pytree: its kind (and, for cylinders and capsules,
+its axis) is static, its dimensions and mesh arrays are leaves, so the queries
+below jit once per kind and mesh size and `jax.vmap` over points (or over
+objects of one kind). Every query takes one point (3,) and is vmapped outside.
+
+Conventions (SI units: m, m^2, m^3, kg):
+- Object frame: origin at the estimated centre of mass. Primitives are
+  centred at their geometric centre (their centre of mass at uniform density)
+  with their faces / axis along the frame axes. A mesh is used as given, in
+  its own frame and in metres: put its origin at the centre of mass before
+  loading (experiments/make_objects.py does so for the shipped meshes).
+- Cylinder and capsule axes lie along the object frame's y axis by default
+  (the paper's Table II: cylinder axis along y, gravity along -y); `axis`
+  picks "x", "y" or "z".
+- Dimensions (`GraspObject.dims`, and the spec keys of `parse_object_spec`):
+  sphere (r,) radius; box (x, y, z) full edge lengths (the box spans
+  [-x/2, x/2] x [-y/2, y/2] x [-z/2, z/2]); cylinder (r, h) radius and full
+  length; capsule (r, h) radius and full length of the straight segment (the
+  distance between the centres of the two hemispheres; overall length h + 2r),
+  as trimesh's `creation.capsule(height=h)`.
+- Signed distance is negative inside. Normals are outward unit vectors at the
+  closest surface point: the direction (p - closest) / |p - closest| oriented
+  outward (the gradient of the signed distance), or, for a point on the
+  surface, the face normal there (for a mesh, within `SURFACE_TOL` times its
+  bounding radius, the angle-weighted pseudo-normal of the face, edge or
+  vertex the point lies on; for a primitive's edge, the normal of one of the
+  faces meeting there).
+- Curvature radius: the smallest absolute radius of curvature at the surface
+  point closest to the query point (the sign of concave curvature is dropped):
+  sphere r; capsule r everywhere; cylinder side r, flat caps inf; box faces
+  inf. Sharp edges (box edges and corners, cylinder rims, mesh edges whose
+  dihedral angle exceeds `SHARP_EDGE_ANGLE`) have radius 0: a contact there
+  has no defined normal, and the grasp code rejects it (P_max / rad >= 2).
+  A point counts as on a sharp edge within `EDGE_TOL` times the object's
+  bounding radius.
+
+Meshes: OBJ, STL or PLY files read with trimesh (vertices merged), which must
+be closed, consistently oriented, outward-facing surfaces without zero-area
+faces and with positive volume; anything else raises `ObjectError`.
+- Distance: the exact point-triangle distance, by brute force over all
+  triangles: O(faces) per point, fine for meshes of up to a few thousand
+  faces (vmapped over points, XLA holds about 25 floats per point and face:
+  chunk large batches with `jax.lax.map(..., batch_size=...)`). The closest
+  point on a triangle is the projection onto its plane when that falls
+  inside it, else the nearest of the three edge points.
+- Sign: from the angle-weighted pseudo-normal (Baerentzen & Aanaes, IEEE TVCG
+  2005) of the feature (face interior, edge or vertex) the closest point lies
+  on: outside iff (p - closest) . pseudo_normal >= 0. This is exact for closed
+  manifold meshes, concave regions included.
+- Curvature: per face, precomputed with numpy at load time and looked up at
+  the closest face (piecewise constant). The vertices of the faces within
+  `CURVATURE_RINGS` face-rings of the face, collected across smooth edges only,
+  are fitted in least squares with a quadric height field z = f(x, y) over
+  the face's plane, centred at its centroid; the principal curvatures are the
+  eigenvalues of the fitted shape operator (second over first fundamental
+  form). Flat patches give inf. For a smooth surface sampled by the vertices
+  the error is second order in the patch size over the radius: on a
+  2562-vertex icosphere and a 64-sided cylinder it is below 1.5 %
+  (tests/test_objects.py); coarse or badly shaped tessellations do worse.
+"""
+
+from __future__ import annotations
+
+import enum
+import inspect
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import trimesh
+
+from jaxgrasp.types import pytree_dataclass, static_field
+
+Array = Any
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_OBJECTS_DIR = REPO_ROOT / "configs" / "objects"
+MESH_SUFFIXES = (".stl", ".obj", ".ply")
+AXES = ("x", "y", "z")
+DEFAULT_AXIS = "y"
+
+# Mesh edges whose faces' normals differ by more than this [rad] are sharp
+# edges: curvature radius 0 on them, and curvature patches do not cross them.
+SHARP_EDGE_ANGLE = math.radians(30.0)
+# A surface point within EDGE_TOL x bounding radius of a sharp edge is on it.
+EDGE_TOL = 1e-6
+# A mesh query point within SURFACE_TOL x bounding radius of the surface is on
+# it: its normal is the pseudo-normal there, not the direction of rounding noise.
+SURFACE_TOL = 1e-12
+# Curvature radii above FLAT_RADIUS x bounding radius are reported as inf.
+FLAT_RADIUS = 1e6
+# Face-rings (across smooth edges) whose vertices a face's curvature fit uses.
+CURVATURE_RINGS = 2
+# Faces with area below AREA_TOL x bounding radius^2 count as zero-area, and
+# volumes below VOLUME_TOL x bounding radius^3 as zero.
+AREA_TOL = 1e-12
+VOLUME_TOL = 1e-9
+# Sides of the convex prism that stands in for a cylinder in MJCF.
+PRISM_SECTIONS = 64
+DEFAULT_DENSITY = 1000.0  # [kg/m^3]
+
+
+class ObjectError(ValueError):
+    """An object spec, dimension or mesh that cannot be used.
+
+    `field` names what is wrong ("object.r", "object.mesh", ...); str() reads
+    "<field>: <message>", the message saying what was expected.
+    """
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+class ObjectKind(str, enum.Enum):
+    SPHERE = "sphere"
+    BOX = "box"
+    CYLINDER = "cylinder"
+    CAPSULE = "capsule"
+    MESH = "mesh"
+
+
+@pytree_dataclass
+class MeshData:
+    """A closed triangle mesh and what the JAX queries precompute from it.
+
+    For V vertices and F faces; corner k of a face is faces[f, k], its edge k
+    runs from corner k to corner (k + 1) % 3:
+      vertices (V, 3) [m]; faces (F, 3) int, counter-clockwise seen from outside;
+      triangles (F, 3, 3) [m] corner positions, vertices[faces];
+      face_normals (F, 3) outward unit normals; face_areas (F,) [m^2];
+      edge_normals (F, 3, 3) [f, k]: unit pseudo-normal of edge k (sum of the
+        normals of the two faces that share it);
+      vertex_normals (F, 3, 3) [f, k]: unit angle-weighted pseudo-normal of corner k;
+      sharp_edges (F, 3) bool: edge k's dihedral angle exceeds SHARP_EDGE_ANGLE;
+      sharp_vertices (F, 3) bool: corner k touches a sharp edge;
+      face_curvature_radius (F,) [m]: smallest curvature radius fitted around
+        the face, inf where flat;
+      bounding_radius () [m]: largest vertex distance from the origin.
+    """
+
+    vertices: Array
+    faces: Array
+    triangles: Array
+    face_normals: Array
+    face_areas: Array
+    edge_normals: Array
+    vertex_normals: Array
+    sharp_edges: Array
+    sharp_vertices: Array
+    face_curvature_radius: Array
+    bounding_radius: Array
+
+    @property
+    def num_faces(self) -> int:
+        return self.faces.shape[-2]
+
+
+@pytree_dataclass
+class GraspObject:
+    """A grasped object in its own frame (origin at the estimated CM).
+
+    kind (static): which shape; dims: its dimensions [m] (module docstring:
+    sphere (r,), box (x, y, z) full lengths, cylinder (r, h) full length,
+    capsule (r, h) straight-segment length, mesh (0,)); mesh: `MeshData` for
+    meshes, else None; axis (static): 0, 1, 2 for a cylinder's or capsule's
+    axis x, y, z (ignored by the other kinds).
+    Build with `sphere`, `box`, `cylinder`, `capsule`, `load_mesh`,
+    `from_trimesh` or `parse_object_spec`.
+    """
+
+    kind: ObjectKind = static_field()
+    dims: Array
+    mesh: MeshData | None = None
+    axis: int = static_field(default=1)
+
+
+class SurfaceQuery(NamedTuple):
+    """The surface seen from one point: signed distance [m] (negative inside),
+    closest surface point (3,) [m], outward unit normal there (3,)."""
+
+    distance: Array
+    point: Array
+    normal: Array
+
+
+class MJCFFragments(NamedTuple):
+    """MJCF text for one object: `asset` holds the <mesh> elements to put in
+    <asset> ("" when none are needed), `body` the <body> for <worldbody>."""
+
+    asset: str
+    body: str
+
+
+# ---------------------------------------------------------------------------
+# Construction and validation of primitives
+
+
+def _shown(value) -> str:
+    return value if isinstance(value, str) and value else repr(value)
+
+
+def _positive(key: str, value) -> float:
+    """value as a finite positive float, else ObjectError naming object.<key>."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and number > 0.0):
+        raise ObjectError(f"object.{key}", f"expected a positive number, got {_shown(value)}")
+    return number
+
+
+def _axis_index(axis) -> int:
+    name = str(axis).strip().lower()
+    if name not in AXES:
+        raise ObjectError("object.axis", f"expected one of {', '.join(AXES)}, got {_shown(axis)}")
+    return AXES.index(name)
+
+
+def _primitive(kind: ObjectKind, values, axis: int = 1) -> GraspObject:
+    return GraspObject(kind=kind, dims=jnp.asarray(values, dtype=float), axis=axis)
+
+
+def sphere(r) -> GraspObject:
+    """A sphere of radius r [m] centred at the origin."""
+    return _primitive(ObjectKind.SPHERE, [_positive("r", r)])
+
+
+def box(x, y, z) -> GraspObject:
+    """A box of full edge lengths x, y, z [m] along the frame axes, centred."""
+    return _primitive(ObjectKind.BOX, [_positive("x", x), _positive("y", y), _positive("z", z)])
+
+
+def cylinder(r, h, axis=DEFAULT_AXIS) -> GraspObject:
+    """A solid cylinder of radius r and full length h [m] along `axis`, centred."""
+    return _primitive(ObjectKind.CYLINDER, [_positive("r", r), _positive("h", h)],
+                      axis=_axis_index(axis))
+
+
+def capsule(r, h, axis=DEFAULT_AXIS) -> GraspObject:
+    """A capsule: the points within r [m] of the segment of length h [m]
+    (between the hemisphere centres) along `axis`, centred at the origin."""
+    return _primitive(ObjectKind.CAPSULE, [_positive("r", r), _positive("h", h)],
+                      axis=_axis_index(axis))
+
+
+PRIMITIVES = {"sphere": sphere, "box": box, "cylinder": cylinder, "capsule": capsule}
+
+
+# ---------------------------------------------------------------------------
+# Meshes: loading, validation and load-time precomputation (numpy)
+
+
+def _resolve_mesh_path(path) -> Path:
+    """path as given, else relative to the repository root (configs/...)."""
+    candidate = Path(path).expanduser()
+    if candidate.is_file():
+        return candidate
+    if not candidate.is_absolute() and (REPO_ROOT / candidate).is_file():
+        return REPO_ROOT / candidate
+    raise ObjectError("object.mesh", f"mesh file '{path}' not found (looked in the working "
+                      f"directory and in {REPO_ROOT})")
+
+
+def load_mesh(path) -> GraspObject:
+    """An object from an OBJ, STL or PLY file (metres, origin at the CM).
+
+    A relative path is tried from the working directory, then from the
+    repository root. Vertices are merged (STL stores none shared); the mesh
+    must pass `from_trimesh`'s checks.
+    """
+    resolved = _resolve_mesh_path(path)
+    if resolved.suffix.lower() not in MESH_SUFFIXES:
+        raise ObjectError("object.mesh", f"mesh '{path}' has an unsupported format; "
+                          f"expected a file ending {', '.join(MESH_SUFFIXES)}")
+    try:
+        mesh = trimesh.load(resolved, force="mesh", process=True)
+    except Exception as error:  # trimesh raises many types on bad files
+        raise ObjectError("object.mesh", f"cannot read mesh '{path}': {error}") from error
+    return from_trimesh(mesh, source=str(path))
+
+
+def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
+    """Raise ObjectError unless mesh is a closed, outward, non-degenerate surface."""
+    def fail(message):
+        raise ObjectError("object.mesh", f"mesh '{label}' {message}")
+
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        fail("is empty (no faces); a closed surface is required")
+    if not np.all(np.isfinite(mesh.vertices)):
+        fail("has non-finite vertex coordinates")
+    scale = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
+    degenerate = int(np.sum(mesh.area_faces <= AREA_TOL * max(scale, 1e-300) ** 2))
+    if degenerate:
+        fail(f"has {degenerate} degenerate (zero-area) faces; remove them, e.g. with "
+             "trimesh's mesh.update_faces(mesh.nondegenerate_faces())")
+    edge_uses = np.unique(mesh.edges_sorted, axis=0, return_counts=True)[1]
+    open_edges, shared_edges = int(np.sum(edge_uses == 1)), int(np.sum(edge_uses > 2))
+    if open_edges or shared_edges:
+        detail = ", ".join(text for count, text in (
+            (open_edges, f"{open_edges} open edges"),
+            (shared_edges, f"{shared_edges} edges shared by more than two faces")) if count)
+        fail(f"is not watertight ({detail}); a closed surface is required")
+    if not mesh.is_winding_consistent:
+        fail("has inconsistently oriented faces; every face must wind counter-clockwise "
+             "seen from outside (trimesh: mesh.fix_normals())")
+    with np.errstate(divide="ignore", invalid="ignore"):  # trimesh divides by the volume
+        volume = float(mesh.volume)
+    if abs(volume) <= VOLUME_TOL * scale ** 3:
+        fail(f"encloses zero volume ({volume:.3g} m^3); a solid is required")
+    if volume < 0.0:
+        fail(f"has inward-facing faces (volume {volume:.3g} m^3); flip them "
+             "(trimesh: mesh.invert())")
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+
+
+def _edge_data(mesh: trimesh.Trimesh):
+    """Per face edge (F, 3): pseudo-normal (F, 3, 3), dihedral angle (F, 3)
+    [rad], and the index of the face across it (F, 3)."""
+    num_faces = len(mesh.faces)
+    # mesh.edges[3 f + k] is edge k of face f; a watertight mesh pairs them all.
+    pairs = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=2)
+    first, second = pairs[:, 0], pairs[:, 1]
+    normals = mesh.face_normals
+    summed = normals[first // 3] + normals[second // 3]
+    angle = np.arccos(np.clip(np.sum(normals[first // 3] * normals[second // 3], axis=1), -1, 1))
+    edge_normals = np.empty((3 * num_faces, 3))
+    edge_angles = np.empty(3 * num_faces)
+    neighbour = np.empty(3 * num_faces, dtype=int)
+    length = np.linalg.norm(summed, axis=1, keepdims=True)
+    for here, there in ((first, second), (second, first)):
+        # a knife edge (opposite normals) falls back to each face's own normal
+        edge_normals[here] = np.where(length > 0, summed / np.maximum(length, 1e-300),
+                                      normals[here // 3])
+        edge_angles[here] = angle
+        neighbour[here] = there // 3
+    return (edge_normals.reshape(num_faces, 3, 3), edge_angles.reshape(num_faces, 3),
+            neighbour.reshape(num_faces, 3))
+
+
+def _vertex_pseudo_normals(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Angle-weighted vertex normals (V, 3)."""
+    summed = np.zeros((len(mesh.vertices), 3))
+    weighted = mesh.face_angles[:, :, None] * mesh.face_normals[:, None, :]
+    np.add.at(summed, mesh.faces, weighted)
+    return _unit(summed)
+
+
+def _patch_vertices(faces: np.ndarray, neighbour: np.ndarray, smooth: np.ndarray,
+                    num_vertices: int, rings: int) -> scipy.sparse.csr_matrix:
+    """(F, V) pattern: the vertices of the faces within `rings` steps of each
+    face, stepping across smooth edges only."""
+    num_faces = len(faces)
+    rows = np.repeat(np.arange(num_faces), 3)[smooth.ravel()]
+    step = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, neighbour.ravel()[smooth.ravel()])),
+                                   shape=(num_faces, num_faces))
+    step = step + scipy.sparse.identity(num_faces, format="csr")
+    reach = scipy.sparse.identity(num_faces, format="csr")
+    for _ in range(rings):
+        reach = (reach @ step).astype(bool).astype(float)
+    incidence = scipy.sparse.csr_matrix(
+        (np.ones(faces.size), (np.repeat(np.arange(num_faces), 3), faces.ravel())),
+        shape=(num_faces, num_vertices))
+    return (reach @ incidence).astype(bool).tocsr()
+
+
+def _padded_rows(pattern: scipy.sparse.csr_matrix):
+    """The column indices of each row of a sparse pattern, padded: (rows, m)
+    int and the (rows, m) mask of real entries."""
+    counts = np.diff(pattern.indptr)
+    mask = np.arange(counts.max()) < counts[:, None]
+    indices = np.zeros(mask.shape, dtype=int)
+    indices[mask] = pattern.indices
+    return indices, mask
+
+
+def _face_frames(normals: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) rows: two unit tangents and the normal of each face."""
+    helper = np.eye(3)[np.argmin(np.abs(normals), axis=1)]
+    tangent = _unit(np.cross(normals, helper))
+    return np.stack([tangent, np.cross(normals, tangent), normals], axis=1)
+
+
+def _quadric_curvatures(local: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Principal curvatures (F, 2) [1/m] at x = y = 0 of the height fields
+    z = f(x, y) = a x^2 + b x y + c y^2 + d x + e y + g fitted (least squares,
+    minimum norm where underdetermined) to the points local (F, m, 3) where
+    mask (F, m)."""
+    span = np.max(np.where(mask, np.max(np.abs(local[..., :2]), axis=2), 0.0), axis=1)
+    x, y, z = np.moveaxis(local / span[:, None, None], 2, 0)
+    design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2) * mask[..., None]
+    a, b, c, fx, fy, _ = np.einsum("fkm,fm->kf", np.linalg.pinv(design), z * mask)
+    first_form = np.stack([1 + fx * fx, fx * fy, fx * fy, 1 + fy * fy], axis=1).reshape(-1, 2, 2)
+    second_form = (np.stack([2 * a, b, b, 2 * c], axis=1).reshape(-1, 2, 2)
+                   / np.sqrt(1 + fx * fx + fy * fy)[:, None, None])
+    # Eigenvalues of first_form^-1 second_form, via the symmetric L^-1 II L^-T.
+    inverse_factor = np.linalg.inv(np.linalg.cholesky(first_form))
+    symmetric = inverse_factor @ second_form @ np.swapaxes(inverse_factor, 1, 2)
+    return np.linalg.eigvalsh(symmetric) / span[:, None]
+
+
+def _face_curvature_radii(mesh: trimesh.Trimesh, neighbour: np.ndarray, smooth: np.ndarray,
+                          flat_radius: float) -> np.ndarray:
+    """Per face (F,): the fitted smallest curvature radius [m], inf if flat."""
+    patches = _patch_vertices(np.asarray(mesh.faces), neighbour, smooth, len(mesh.vertices),
+                              CURVATURE_RINGS)
+    members, mask = _padded_rows(patches)
+    offsets = mesh.vertices[members] - mesh.triangles_center[:, None, :]
+    local = np.einsum("fij,fmj->fmi", _face_frames(mesh.face_normals), offsets)
+    largest = np.max(np.abs(_quadric_curvatures(local, mask)), axis=1)
+    with np.errstate(divide="ignore"):
+        radii = 1.0 / largest
+    return np.where(radii > flat_radius, np.inf, radii)
+
+
+def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>") -> GraspObject:
+    """An object from a trimesh mesh (metres, its frame = the object frame).
+
+    Raises ObjectError (field "object.mesh") when the mesh is empty, has
+    zero-area faces, is not watertight, is inconsistently or inward oriented,
+    or encloses zero volume. `source` names it in messages.
+    """
+    label = Path(source).name if source else "<trimesh>"
+    _check_mesh(mesh, label)
+    vertices = np.asarray(mesh.vertices, dtype=float)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    bounding_radius = float(np.max(np.linalg.norm(vertices, axis=1)))
+    edge_normals, edge_angles, neighbour = _edge_data(mesh)
+    sharp_edges = edge_angles > SHARP_EDGE_ANGLE
+    sharp_vertex = np.zeros(len(vertices), dtype=bool)
+    sharp_vertex[mesh.edges[sharp_edges.ravel()].ravel()] = True
+    radii = _face_curvature_radii(mesh, neighbour, ~sharp_edges, FLAT_RADIUS * bounding_radius)
+    data = MeshData(
+        vertices=jnp.asarray(vertices), faces=jnp.asarray(faces),
+        triangles=jnp.asarray(vertices[faces]), face_normals=jnp.asarray(mesh.face_normals),
+        face_areas=jnp.asarray(mesh.area_faces), edge_normals=jnp.asarray(edge_normals),
+        vertex_normals=jnp.asarray(_vertex_pseudo_normals(mesh)[faces]),
+        sharp_edges=jnp.asarray(sharp_edges), sharp_vertices=jnp.asarray(sharp_vertex[faces]),
+        face_curvature_radius=jnp.asarray(radii), bounding_radius=jnp.asarray(bounding_radius))
+    return GraspObject(kind=ObjectKind.MESH, dims=jnp.zeros(0), mesh=data)
+
+
+# ---------------------------------------------------------------------------
+# Specs
+
+
+def shipped_objects() -> dict[str, Path]:
+    """The meshes shipped in configs/objects/, by name (file stem)."""
+    if not SHIPPED_OBJECTS_DIR.is_dir():
+        return {}
+    return {path.stem: path for path in sorted(SHIPPED_OBJECTS_DIR.iterdir())
+            if path.suffix.lower() in MESH_SUFFIXES}
+
+
+def _spec_help() -> str:
+    names = ", ".join(shipped_objects()) or "none"
+    return ("expected cylinder:r=R,h=H[,axis=y], box:x=X,y=Y,z=Z, sphere:r=R, "
+            "capsule:r=R,h=H[,axis=y], mesh:path=FILE, a path ending "
+            f"{'/'.join(MESH_SUFFIXES)}, or a shipped object name ({names})")
+
+
+def _parse_parameters(text: str) -> dict[str, str]:
+    """'r=0.03,h=0.02' -> {'r': '0.03', 'h': '0.02'}."""
+    parameters = {}
+    for item in text.split(","):
+        key, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or not key:
+            raise ObjectError("object",
+                              f"expected key=value parameters, got {_shown(item.strip())}")
+        if key in parameters:
+            raise ObjectError(f"object.{key}", "given twice")
+        parameters[key] = value
+    return parameters
+
+
+def _call_with_parameters(kind: str, constructor, parameters: dict[str, str]):
+    signature = inspect.signature(constructor).parameters
+    required = [name for name, p in signature.items() if p.default is inspect.Parameter.empty]
+    for key in parameters:
+        if key not in signature:
+            raise ObjectError(f"object.{key}", f"unknown parameter of {kind}; expected "
+                              f"{', '.join(signature)}")
+    for key in required:
+        if key not in parameters:
+            raise ObjectError(f"object.{key}", f"missing; {kind} needs {', '.join(required)}")
+    return constructor(**parameters)
+
+
+def parse_object_spec(spec: str) -> GraspObject:
+    """An object from a spec string.
+
+    "cylinder:r=0.038,h=0.025[,axis=y]", "box:x=0.05,y=0.03,z=0.02",
+    "sphere:r=0.03", "capsule:r=0.02,h=0.08[,axis=y]" (metres; module
+    docstring for the meaning of each dimension), "mesh:path=FILE",
+    a path ending .stl/.obj/.ply, or the name of a shipped mesh ("egg").
+    Raises ObjectError naming the offending field.
+    """
+    text = str(spec).strip()
+    if not text:
+        raise ObjectError("object", f"empty object spec; {_spec_help()}")
+    kind, sep, parameter_text = text.partition(":")
+    kind = kind.strip().lower()
+    if text.lower().endswith(MESH_SUFFIXES) and kind != "mesh":
+        return load_mesh(text)
+    if kind in PRIMITIVES or kind == "mesh":
+        if not sep or not parameter_text.strip():
+            raise ObjectError("object", f"'{kind}' needs parameters; {_spec_help()}")
+        parameters = _parse_parameters(parameter_text)
+        if kind == "mesh":
+            return _call_with_parameters(kind, load_mesh, parameters)
+        return _call_with_parameters(kind, PRIMITIVES[kind], parameters)
+    shipped = shipped_objects()
+    if not sep and text in shipped:
+        return load_mesh(shipped[text])
+    raise ObjectError("object", f"unknown object {_shown(text)}; {_spec_help()}")
+
+
+# ---------------------------------------------------------------------------
+# JAX queries: primitives
+
+
+def _safe_norm(vector):
+    """|vector| with a zero (not NaN) gradient at the origin."""
+    squared = jnp.sum(vector * vector, axis=-1)
+    positive = squared > 0.0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
+def _direction(vector, fallback):
+    """vector / |vector|, or fallback where vector is zero, and |vector|
+    (vector (..., 3), length (...))."""
+    length = _safe_norm(vector)
+    nonzero = (length > 0.0)[..., None]
+    safe = jnp.where(nonzero, length[..., None], 1.0)
+    return jnp.where(nonzero, vector / safe, fallback), length
+
+
+def _axis_frame(axis: int):
+    """Unit vectors (axial, radial 1, radial 2), a right-handed cyclic triple."""
+    eye = jnp.eye(3)
+    return eye[axis], eye[(axis + 1) % 3], eye[(axis + 2) % 3]
+
+
+def _box_query(p, half) -> SurfaceQuery:
+    """Surface query for the box |x_i| <= half_i in any dimension (here 2, 3)."""
+    excess = jnp.abs(p) - half
+    outside = jnp.max(excess) > 0.0
+    sign = jnp.where(p >= 0.0, 1.0, -1.0)
+    face = jax.nn.one_hot(jnp.argmax(excess), p.shape[-1], dtype=bool)
+    face_normal = jnp.where(face, sign, 0.0)
+    closest = jnp.where(outside, jnp.clip(p, -half, half), jnp.where(face, sign * half, p))
+    normal, distance = _direction(p - closest, face_normal)
+    normal = jnp.where(outside, normal, face_normal)
+    return SurfaceQuery(jnp.where(outside, distance, -distance), closest, normal)
+
+
+def _box_half(obj):
+    return 0.5 * obj.dims
+
+
+def _cylinder_query(obj, p) -> SurfaceQuery:
+    """The 2-D box query in (radial, axial) coordinates, mapped back."""
+    axial_unit, radial_unit, _ = _axis_frame(obj.axis)
+    axial = p @ axial_unit
+    radial_dir, radial = _direction(p - axial * axial_unit, radial_unit)
+    radius, height = obj.dims[0], obj.dims[1]
+    planar = _box_query(jnp.stack([radial, axial]), jnp.stack([radius, 0.5 * height]))
+
+    def lift(v):
+        return v[0] * radial_dir + v[1] * axial_unit
+
+    return SurfaceQuery(planar.distance, lift(planar.point), lift(planar.normal))
+
+
+def _capsule_parts(obj):
+    """(radius, half segment length, axis) of a capsule; a sphere is one of length 0."""
+    if obj.kind is ObjectKind.SPHERE:
+        return obj.dims[0], jnp.zeros_like(obj.dims[0]), 1
+    return obj.dims[0], 0.5 * obj.dims[1], obj.axis
+
+
+def _capsule_query(obj, p) -> SurfaceQuery:
+    radius, half_length, axis = _capsule_parts(obj)
+    axial_unit, radial_unit, _ = _axis_frame(axis)
+    centre = jnp.clip(p @ axial_unit, -half_length, half_length) * axial_unit
+    normal, length = _direction(p - centre, radial_unit)
+    return SurfaceQuery(length - radius, centre + radius * normal, normal)
+
+
+# ---------------------------------------------------------------------------
+# JAX queries: meshes
+
+
+def _dot(u, w):
+    """Dot products over the leading (xyz) axis: elementwise, so XLA fuses them."""
+    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
+
+
+def _cross(u, w):
+    """Cross products over the leading (xyz) axis."""
+    return jnp.stack([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+                      u[0] * w[1] - u[1] * w[0]])
+
+
+class _TriangleParts(NamedTuple):
+    """Triangles (F of them) seen from a point p; xyz-leading layouts, edge k
+    from corner k to corner k+1:
+      corners, edges (3, 3, F) [xyz, k, face]; normal (3, F) (b - a) x (c - a);
+      inside (F,): p's projection onto the plane falls in the triangle;
+      offset (F,): p - projection = offset * normal;
+      t (3, F): parameter of the closest point on edge k (0 at corner k);
+      edge_sq (3, F): squared distance from p to that point."""
+
+    corners: Array
+    edges: Array
+    normal: Array
+    inside: Array
+    offset: Array
+    t: Array
+    edge_sq: Array
+
+
+def _triangle_parts(p, triangles) -> _TriangleParts:
+    """The quantities of `_TriangleParts` for triangles (F, 3, 3) [face, corner, xyz]."""
+    corners = jnp.transpose(triangles, (2, 1, 0))
+    edges = jnp.roll(corners, -1, axis=1) - corners
+    normal = _cross(edges[:, 0], -edges[:, 2])
+    to_p = p[:, None, None] - corners
+    inward = _cross(normal[:, None], edges)  # in-plane, into the triangle
+    inside = jnp.all(_dot(to_p, inward) >= 0.0, axis=0)
+    along, length_sq = _dot(to_p, edges), _dot(edges, edges)
+    t = jnp.clip(along / length_sq, 0.0, 1.0)
+    edge_sq = _dot(to_p, to_p) - 2.0 * t * along + t * t * length_sq
+    offset = _dot(to_p[:, 0], normal) / _dot(normal, normal)
+    return _TriangleParts(corners, edges, normal, inside, offset, t, edge_sq)
+
+
+def _triangle_distances_sq(p, triangles):
+    """Squared distances (F,) from p to each triangle (F, 3, 3)."""
+    parts = _triangle_parts(p, triangles)
+    plane_sq = parts.offset ** 2 * _dot(parts.normal, parts.normal)
+    return jnp.where(parts.inside, plane_sq, jnp.min(parts.edge_sq, axis=0))
+
+
+def _closest_on_triangle(p, triangle):
+    """Closest point of one triangle (3, 3) to p, and the feature it lies on:
+    0 interior, 1 + k edge k (corners k, k+1), 4 + k corner k."""
+    parts = jax.tree_util.tree_map(lambda x: x[..., 0], _triangle_parts(p, triangle[None]))
+    k = jnp.argmin(parts.edge_sq)
+    t = parts.t[k]
+    on_edge = parts.corners[:, k] + t * parts.edges[:, k]
+    edge_feature = jnp.where(t == 0.0, 4 + k, jnp.where(t == 1.0, 4 + (k + 1) % 3, 1 + k))
+    return (jnp.where(parts.inside, p - parts.offset * parts.normal, on_edge),
+            jnp.where(parts.inside, 0, edge_feature))
+
+
+def _mesh_closest(mesh: MeshData, p):
+    """(SurfaceQuery, closest face index) by brute force over all triangles."""
+    face = jnp.argmin(_triangle_distances_sq(jax.lax.stop_gradient(p), mesh.triangles))
+    closest, feature = _closest_on_triangle(p, mesh.triangles[face])
+    pseudo_normals = jnp.concatenate([mesh.face_normals[face][None], mesh.edge_normals[face],
+                                      mesh.vertex_normals[face]])
+    pseudo = pseudo_normals[feature]
+    direction, length = _direction(p - closest, pseudo)
+    sign = jnp.where((p - closest) @ pseudo < 0.0, -1.0, 1.0)
+    on_surface = length <= SURFACE_TOL * mesh.bounding_radius  # direction is rounding noise
+    normal = jnp.where(on_surface, pseudo, sign * direction)
+    return SurfaceQuery(sign * length, closest, normal), face
+
+
+def _mesh_query(obj, p) -> SurfaceQuery:
+    return _mesh_closest(obj.mesh, p)[0]
+
+
+_QUERIES = {
+    ObjectKind.SPHERE: _capsule_query,
+    ObjectKind.CAPSULE: _capsule_query,
+    ObjectKind.BOX: lambda obj, p: _box_query(p, _box_half(obj)),
+    ObjectKind.CYLINDER: _cylinder_query,
+    ObjectKind.MESH: _mesh_query,
+}
+
+
+def closest_point(obj: GraspObject, point) -> SurfaceQuery:
+    """Signed distance [m] (negative inside), closest surface point and outward
+    unit normal there for one point (3,) in the object frame; vmap for batches.
+
+    Analytic for primitives; exact brute force over the triangles for meshes
+    (module docstring). Differentiable where the distance is smooth: its
+    gradient is the normal.
+    """
+    return _QUERIES[obj.kind](obj, jnp.asarray(point))
+
+
+def signed_distance(obj: GraspObject, point):
+    """Signed distance [m] of one point (3,) to the surface, negative inside."""
+    return closest_point(obj, point).distance
+
+
+# ---------------------------------------------------------------------------
+# Curvature
+
+
+def _bounding_radius(obj):
+    if obj.kind is ObjectKind.MESH:
+        return obj.mesh.bounding_radius
+    if obj.kind is ObjectKind.BOX:
+        return jnp.linalg.norm(_box_half(obj))
+    if obj.kind is ObjectKind.CYLINDER:
+        return jnp.hypot(obj.dims[0], 0.5 * obj.dims[1])
+    radius, half_length, _ = _capsule_parts(obj)
+    return radius + half_length
+
+
+def _on_faces(coordinates, half, tol):
+    """Per coordinate: does the point lie on the face |x_i| = half_i (within tol)."""
+    return jnp.abs(jnp.abs(coordinates) - half) <= tol
+
+
+def _mesh_curvature_radius(mesh: MeshData, p, tol):
+    query, face = _mesh_closest(mesh, p)
+    corners = mesh.triangles[face]
+    edge_gap_sq = _triangle_parts(query.point, corners[None]).edge_sq[:, 0]
+    corner_gap = jnp.linalg.norm(query.point - corners, axis=1)
+    on_sharp = (jnp.any(mesh.sharp_edges[face] & (edge_gap_sq <= tol ** 2))
+                | jnp.any(mesh.sharp_vertices[face] & (corner_gap <= tol)))
+    return jnp.where(on_sharp, 0.0, mesh.face_curvature_radius[face])
+
+
+def curvature_radius(obj: GraspObject, point):
+    """Smallest absolute radius of curvature [m] at the surface point closest
+    to `point` (3,): inf on flat faces, 0 on sharp edges (module docstring).
+
+    Analytic for primitives; for meshes the per-face quadric-fit estimate of
+    the closest face (module docstring for method and accuracy).
+    """
+    point = jnp.asarray(point)
+    tol = EDGE_TOL * _bounding_radius(obj)
+    if obj.kind is ObjectKind.MESH:
+        return _mesh_curvature_radius(obj.mesh, point, tol)
+    if obj.kind in (ObjectKind.SPHERE, ObjectKind.CAPSULE):
+        return obj.dims[0] * jnp.ones_like(point[0])
+    surface = closest_point(obj, point).point
+    if obj.kind is ObjectKind.BOX:
+        edge = jnp.sum(_on_faces(surface, _box_half(obj), tol)) >= 2
+        return jnp.where(edge, 0.0, jnp.inf)
+    axial_unit = _axis_frame(obj.axis)[0]
+    axial = surface @ axial_unit
+    radial = _safe_norm(surface - axial * axial_unit)
+    on_cap, on_side = _on_faces(jnp.stack([axial, radial]), jnp.stack([0.5 * obj.dims[1],
+                                                                       obj.dims[0]]), tol)
+    return jnp.where(on_cap & on_side, 0.0, jnp.where(on_cap, jnp.inf, obj.dims[0]))
+
+
+# ---------------------------------------------------------------------------
+# Surface sampling
+
+
+def _pick(areas, u):
+    """Indices i with probability areas[i] / sum(areas) (inverse CDF of u, uniform
+    in [0, 1)); zero-area entries are never picked."""
+    cumulative = jnp.cumsum(areas)
+    index = jnp.searchsorted(cumulative, u * cumulative[-1], side="right")
+    return jnp.minimum(index, areas.shape[0] - 1)
+
+
+def _around_axis(axis, angle, axial_cosine):
+    """Unit vectors (count, 3) at `angle` about the axis whose component along
+    it is axial_cosine; uniform on the sphere for uniform angle and cosine."""
+    axial_unit, radial_1, radial_2 = _axis_frame(axis)
+    sine = jnp.sqrt(jnp.maximum(1.0 - axial_cosine ** 2, 0.0))[:, None]
+    return (sine * (jnp.cos(angle)[:, None] * radial_1 + jnp.sin(angle)[:, None] * radial_2)
+            + axial_cosine[:, None] * axial_unit)
+
+
+def _sample_box(obj, key, count):
+    half = _box_half(obj)
+    u = jax.random.uniform(key, (count, 4))
+    face_areas = 4.0 * jnp.repeat(jnp.stack([half[1] * half[2], half[0] * half[2],
+                                             half[0] * half[1]]), 2)  # +x, -x, +y, ...
+    face = _pick(face_areas, u[:, 0])
+    on_face = jax.nn.one_hot(face // 2, 3, dtype=bool)
+    sign = jnp.where(face % 2 == 0, 1.0, -1.0)[:, None]
+    inner = (2.0 * u[:, 1:] - 1.0) * half
+    return jnp.where(on_face, sign * half, inner), jnp.where(on_face, sign, 0.0)
+
+
+def _sample_cylinder(obj, key, count):
+    radius, half_height = obj.dims[0], 0.5 * obj.dims[1]
+    axial_unit = _axis_frame(obj.axis)[0]
+    u = jax.random.uniform(key, (count, 3))
+    part = _pick(jnp.stack([4.0 * jnp.pi * radius * half_height, jnp.pi * radius ** 2,
+                            jnp.pi * radius ** 2]), u[:, 0])  # side, +cap, -cap
+    radial_dir = _around_axis(obj.axis, 2.0 * jnp.pi * u[:, 1], jnp.zeros(count))
+    side = (part == 0)[:, None]
+    cap_sign = jnp.where(part == 1, 1.0, -1.0)[:, None]
+    radial = jnp.where(side, radius, radius * jnp.sqrt(u[:, 2:]))
+    axial = jnp.where(side, half_height * (2.0 * u[:, 2:] - 1.0), cap_sign * half_height)
+    points = radial * radial_dir + axial * axial_unit
+    return points, jnp.where(side, radial_dir, cap_sign * axial_unit)
+
+
+def _sample_capsule(obj, key, count):
+    radius, half_length, axis = _capsule_parts(obj)
+    axial_unit = _axis_frame(axis)[0]
+    u = jax.random.uniform(key, (count, 3))
+    side = (_pick(jnp.stack([4.0 * jnp.pi * radius * half_length, 4.0 * jnp.pi * radius ** 2]),
+                  u[:, 0]) == 0)[:, None]
+    angle, place = 2.0 * jnp.pi * u[:, 1], 2.0 * u[:, 2] - 1.0
+    normals = _around_axis(axis, angle, jnp.where(side[:, 0], 0.0, place))
+    axial = jnp.where(side, half_length * place[:, None],
+                      jnp.where(place[:, None] >= 0.0, half_length, -half_length))
+    return radius * normals + axial * axial_unit, normals
+
+
+def _sample_mesh(obj, key, count):
+    mesh = obj.mesh
+    u = jax.random.uniform(key, (count, 3))
+    face = _pick(mesh.face_areas, u[:, 0])
+    root = jnp.sqrt(u[:, 1])
+    weights = jnp.stack([1.0 - root, root * (1.0 - u[:, 2]), root * u[:, 2]], axis=1)
+    points = jnp.einsum("nk,nkj->nj", weights, mesh.triangles[face])
+    return points, mesh.face_normals[face]
+
+
+_SAMPLERS = {
+    ObjectKind.SPHERE: _sample_capsule,
+    ObjectKind.CAPSULE: _sample_capsule,
+    ObjectKind.BOX: _sample_box,
+    ObjectKind.CYLINDER: _sample_cylinder,
+    ObjectKind.MESH: _sample_mesh,
+}
+
+
+def sample_surface(obj: GraspObject, key, n: int):
+    """n surface points (n, 3) [m], uniform by area, and their outward unit
+    normals (n, 3). key: a jax.random key; n static (jit with static_argnums)."""
+    return _SAMPLERS[obj.kind](obj, key, n)
+
+
+# ---------------------------------------------------------------------------
+# Export: trimesh and MJCF
+
+
+def to_trimesh(obj: GraspObject, sections: int = PRISM_SECTIONS) -> trimesh.Trimesh:
+    """The object as a trimesh mesh in the object frame: a mesh as loaded;
+    primitives as polygonal approximations with vertices on the surface
+    (`sections` around a cylinder's or capsule's axis; a sphere is an
+    icosphere of 642 vertices)."""
+    dims = [float(d) for d in np.asarray(obj.dims)]
+    if obj.kind is ObjectKind.MESH:
+        return trimesh.Trimesh(np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),
+                               process=False)
+    if obj.kind is ObjectKind.SPHERE:
+        return trimesh.creation.icosphere(subdivisions=3, radius=dims[0])
+    if obj.kind is ObjectKind.BOX:
+        return trimesh.creation.box(extents=dims)
+    along_axis = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], np.eye(3)[obj.axis])
+    if obj.kind is ObjectKind.CYLINDER:
+        return trimesh.creation.cylinder(radius=dims[0], height=dims[1], sections=sections,
+                                         transform=along_axis)
+    return trimesh.creation.capsule(height=dims[1], radius=dims[0], count=[sections, sections],
+                                    transform=along_axis)
+
+
+def _numbers(values) -> str:
+    return " ".join(repr(float(v)) for v in np.ravel(values))
+
+
+def _mesh_asset(name: str, mesh: trimesh.Trimesh) -> ET.Element:
+    """A <mesh> asset with the vertices and faces inline."""
+    return ET.Element("mesh", name=name, vertex=_numbers(mesh.vertices),
+                      face=" ".join(str(int(i)) for i in np.ravel(mesh.faces)),
+                      inertia="exact")
+
+
+def _geom_shape(obj: GraspObject, mesh_name: str) -> dict[str, str]:
+    """The type/size attributes of the object's <geom>."""
+    dims = np.asarray(obj.dims, dtype=float)
+    if obj.kind is ObjectKind.SPHERE:
+        return {"type": "sphere", "size": _numbers(dims[:1])}
+    if obj.kind is ObjectKind.BOX:
+        return {"type": "box", "size": _numbers(0.5 * dims)}
+    if obj.kind is ObjectKind.CAPSULE:
+        end = 0.5 * dims[1] * np.eye(3)[obj.axis]
+        return {"type": "capsule", "size": _numbers(dims[:1]),
+                "fromto": _numbers(np.concatenate([-end, end]))}
+    return {"type": "mesh", "mesh": mesh_name}
+
+
+def to_mjcf(obj: GraspObject, name: str = "object", pos=(0.0, 0.0, 0.0),
+            quat=(1.0, 0.0, 0.0, 0.0), mass=None, density=DEFAULT_DENSITY,
+            freejoint: bool = True, sections: int = PRISM_SECTIONS,
+            geom_attributes: dict[str, str] | None = None) -> MJCFFragments:
+    """MJCF text for the object: a body named `name` at pos [m], quat (w, x,
+    y, z), whose origin is the object frame, with one geom and (optionally) a
+    freejoint named f"{name}_joint".
+
+    Spheres, boxes and capsules become MuJoCo geoms of those types. A
+    cylinder becomes a convex prism mesh of `sections` sides with its vertices
+    on the cylinder (MJX's cylinder collisions are approximate); a mesh
+    becomes a mesh asset, vertices and faces inline (MuJoCo collides with its
+    convex hull). Mass: `mass` [kg] if given, else `density` [kg/m^3] times
+    the geom's volume. geom_attributes (e.g. {"friction": "0.5 0.005 0.0001"})
+    are added to the geom.
+    """
+    if mass is not None:
+        _positive("mass", mass)
+    _positive("density", density)
+    mesh_name = f"{name}_mesh"
+    assets = []
+    if obj.kind in (ObjectKind.CYLINDER, ObjectKind.MESH):
+        assets.append(_mesh_asset(mesh_name, to_trimesh(obj, sections)))
+    body = ET.Element("body", name=name, pos=_numbers(pos), quat=_numbers(quat))
+    if freejoint:
+        ET.SubElement(body, "freejoint", name=f"{name}_joint")
+    inertial = ({"mass": repr(float(mass))} if mass is not None
+                else {"density": repr(float(density))})
+    ET.SubElement(body, "geom", name=f"{name}_geom", **_geom_shape(obj, mesh_name), **inertial,
+                  **(geom_attributes or {}))
+    return MJCFFragments(asset="\n".join(ET.tostring(a, encoding="unicode") for a in assets),
+                         body=ET.tostring(body, encoding="unicode"))

@@ -1,0 +1,167 @@
+"""Contacts from a hand posture on an object: Table II end to end from the stand-in MJCF,
+poses, fingertip gaps, and batched candidates, checked against MuJoCo C and HiGHS."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from jaxgrasp import candidates, objects, table2
+from jaxgrasp import contacts as contacts_lib
+from jaxgrasp import hand as hand_lib
+from jaxgrasp.solve import solve
+from jaxgrasp.types import ContactModel, Status
+
+
+@pytest.fixture(scope="module")
+def standin():
+    return hand_lib.load_hand("kanazawa_standin")
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return objects.parse_object_spec(table2.OBJECT_SPEC)
+
+
+FINGERS = (0, 1, 2)  # thumb, index, middle on C1, C2, C3
+
+
+def c_engine_contact_rows(hand, q, points):
+    """mj_jac rows at world points fixed in the fingertip bodies, and their
+    central-difference derivative in q (points carried with the bodies)."""
+    m = hand.mj
+    d = mujoco.MjData(m)
+
+    def rows(qq, local):
+        d.qpos[:] = qq
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jp, jr = np.zeros((len(FINGERS), 3, m.nv)), np.zeros((len(FINGERS), 3, m.nv))
+        for c, f in enumerate(FINGERS):
+            b = hand.tip_body[f]
+            world = d.xpos[b] + d.xmat[b].reshape(3, 3) @ local[c]
+            mujoco.mj_jac(m, d, jp[c], jr[c], world, b)
+        return jp, jr
+
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    local = np.stack([d.xmat[hand.tip_body[f]].reshape(3, 3).T @ (points[c] - d.xpos[hand.tip_body[f]])
+                      for c, f in enumerate(FINGERS)])
+    jp, jr = rows(q, local)
+    h = 1e-6
+    djp = np.zeros(jp.shape + (m.nv,))
+    for k in range(m.nv):
+        e = np.zeros(m.nv)
+        e[k] = h
+        djp[..., k] = (rows(q + e, local)[0] - rows(q - e, local)[0]) / (2 * h)
+    return jp, jr, djp
+
+
+def test_table2_contacts_from_standin_mjcf(standin, cylinder):
+    q = standin.mj.key("table2").qpos
+    posture = contacts_lib.posture_contacts(standin, jnp.asarray(q), cylinder, FINGERS, "soft")
+    c = posture.contacts
+    expected = table2.contact_positions()
+    np.testing.assert_allclose(c.position, expected, atol=1e-9)
+    np.testing.assert_allclose(c.normal, -expected / table2.RADIUS, atol=1e-9)
+    np.testing.assert_allclose(c.curvature, 1 / table2.RADIUS, rtol=1e-9)
+    np.testing.assert_allclose(posture.signed_distance, 0.0, atol=1e-9)
+    np.testing.assert_allclose(posture.tip_point, expected, atol=1e-9)
+    jp, jr, djp = c_engine_contact_rows(standin, q, expected)
+    np.testing.assert_allclose(c.jacobian[:, :3], jp, atol=1e-9)
+    np.testing.assert_allclose(c.jacobian[:, 3], np.einsum("ca,cak->ck", np.asarray(c.normal), jr),
+                               atol=1e-9)
+    np.testing.assert_allclose(c.jacobian_dq, djp, atol=1e-7)
+    np.testing.assert_array_equal(c.joint_mask, np.asarray(standin.finger_joints)[:3])
+
+
+def test_table2_end_to_end_both_models(standin):
+    """FPC proposed internal forces are hand-independent: the paper's to 0.5 %."""
+    for model, formulation in table2.COLUMNS:
+        solution = solve(table2.table2_problem(model, formulation, hand=standin))
+        assert Status(int(solution.status)) in (Status.GRASPABLE, Status.CANNOT_GRASP)
+        assert 0 < float(solution.rho) < 5
+        if (model, formulation) == ("fpc", "uncertain"):
+            paper = np.array(table2.PAPER[(model, formulation)]["wrenches"])
+            ours = np.asarray(solution.readout.internal_wrenches)
+            np.testing.assert_allclose(ours, paper, atol=5e-3 * np.abs(paper).max())
+
+
+def rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    quat = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    return quat, mat.reshape(3, 3)
+
+
+def test_poses_moving_hand_and_object_together_change_nothing(standin, cylinder):
+    q = jnp.asarray(standin.mj.key("table2").qpos)
+    base = contacts_lib.posture_contacts(standin, q, cylinder, FINGERS, "soft")
+    quat, _ = rotation([0.3, -1.0, 0.5], 0.7)
+    pose = contacts_lib.Pose(np.array([0.1, -0.2, 0.3]), quat)
+    moved = contacts_lib.posture_contacts(standin, q, cylinder, FINGERS, "soft",
+                                          hand_pose=pose, object_pose=pose)
+    for a, b in zip(jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(moved)):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_object_pose_and_gaps(standin, cylinder):
+    """Moving the object away by 2 mm along C1's normal opens C1's gap by 2 mm and
+    moves the contact point with it; rotating it about its axis changes nothing."""
+    q = jnp.asarray(standin.mj.key("table2").qpos)
+    shift = contacts_lib.Pose(np.array([0.002, 0.0, 0.0]), np.array([1.0, 0, 0, 0]))
+    moved = contacts_lib.posture_contacts(standin, q, cylinder, FINGERS, "fpc", object_pose=shift)
+    gap = np.asarray(moved.signed_distance)
+    assert gap[0] == pytest.approx(0.002, abs=1e-9)
+    expected_c1 = np.array([-table2.RADIUS, 0, 0])  # object frame: same surface point
+    np.testing.assert_allclose(moved.contacts.position[0], expected_c1, atol=1e-9)
+    assert gap[1] < 0 and gap[2] < 0  # the far fingertips now penetrate
+    quat, _ = rotation([0, 1, 0], 0.4)
+    spun = contacts_lib.posture_contacts(standin, q, cylinder, FINGERS, "fpc",
+                                         object_pose=contacts_lib.Pose(np.zeros(3), quat))
+    np.testing.assert_allclose(spun.signed_distance, 0.0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def cylinder_candidates(standin, cylinder):
+    return candidates.generate(standin, cylinder, FINGERS, 48, {"model": "fpc"}, seed=3)
+
+
+def test_candidates_meet_targets_and_match_highs(standin, cylinder, cylinder_candidates):
+    result = cylinder_candidates
+    status = np.asarray(result.solution.status)
+    reachable = result.reachable
+    assert reachable.sum() >= 10, "too few reachable candidates to test"
+    assert np.all(status[~reachable] == Status.UNREACHABLE)
+    assert np.all(np.isnan(np.asarray(result.solution.rho)[~reachable]))
+    # Reached candidates: fingertips touch the sampled points (1e-6 m), and rho*
+    # equals a fresh HiGHS solve of the single problem built from the posture.
+    for i in np.flatnonzero(reachable)[:4]:
+        posture = contacts_lib.posture_contacts(standin, jnp.asarray(result.q[i]), cylinder,
+                                                FINGERS, "fpc")
+        np.testing.assert_allclose(posture.contacts.position, result.points[i], atol=1e-6)
+        np.testing.assert_allclose(posture.signed_distance, 0.0, atol=1e-6)
+        single = solve(contacts_lib.grasp_problem(posture.contacts, standin))
+        assert int(single.status) == status[i]
+        if np.isfinite(single.rho):
+            assert float(result.solution.rho[i]) == pytest.approx(float(single.rho), rel=1e-6)
+    records = result.records(standin)
+    assert [r["status"] for r in records] == [Status(int(s)).label for s in status]
+    assert all((r["rho"] is None) == (r["status"] not in ("graspable", "cannot_grasp"))
+               for r in records)
+
+
+def test_reachability_filter_keeps_facing_points_within_reach(standin, cylinder):
+    eye = (np.eye(3), np.zeros(3))
+    workspace = candidates.workspace_samples(standin, *eye)
+    pts, nrm, ok = candidates.reachable_pool(standin, cylinder, FINGERS, jax.random.PRNGKey(0), 200,
+                                             workspace)
+    ok = np.asarray(ok)
+    assert ok.any(axis=1).all()
+    bases = np.asarray(candidates.finger_bases(standin, np.eye(3), np.zeros(3)))
+    facing = np.einsum("cpa,cpa->cp", np.asarray(nrm), bases[:3, None] - np.asarray(pts)) > 0
+    assert not np.any(ok & ~facing)
+    # The thumb (at -x) keeps no points on the far (+x) half of the cylinder.
+    assert not np.any(ok[0] & (np.asarray(pts)[0, :, 0] > 0.02))
