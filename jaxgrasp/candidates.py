@@ -32,6 +32,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.spatial
 
 from . import contacts as contacts_lib
 from . import hand as hand_lib
@@ -120,17 +121,21 @@ def workspace_samples(hand: hand_lib.Hand, rot, shift, samples: int = WORKSPACE_
 
 
 def nearest_sample(workspace: Workspace, finger: int, targets):
-    """Index (m,) of the sampled posture whose fingertip `finger` is nearest each target (m, 3)."""
-    d2 = jnp.sum((targets[:, None, :] - workspace.tips[None, :, finger]) ** 2, axis=-1)
-    return jnp.argmin(d2, axis=1), jnp.sqrt(jnp.min(d2, axis=1))
+    """(index (m,), distance (m,)) of the sampled posture whose fingertip `finger`
+    is nearest each target (m, 3) (a k-d tree query, on the host)."""
+    tree = scipy.spatial.cKDTree(np.asarray(workspace.tips[:, finger]))
+    distance, index = tree.query(np.asarray(targets))
+    return jnp.asarray(index), jnp.asarray(distance)
 
 
-def reachable_pool(hand, obj, fingers, key, pool: int, workspace: Workspace, pose=None):
-    """Per finger, `pool` surface points (and normals) it can plausibly touch.
+def reachable_pool(hand, obj, fingers, key, pool: int, workspace: Workspace,
+                   object_pose: contacts_lib.Pose = contacts_lib.IDENTITY):
+    """Per finger, `pool` surface points (and normals) it can plausibly touch
+    (object frame; `workspace` in the object frame too).
 
     Returns points (nc, pool, 3), normals (nc, pool, 3), ok (nc, pool).
     """
-    rot, shift = contacts_lib.hand_to_object(*(pose or (contacts_lib.IDENTITY,) * 2))
+    rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, object_pose)
     bases = finger_bases(hand, rot, shift)
     points, normals = objects.sample_surface(obj, key, pool * len(fingers))
     points = points.reshape(len(fingers), pool, 3)
@@ -181,44 +186,49 @@ def sample_contact_sets(hand, fingers, pool_points, pool_normals, pool_ok, key, 
 
 
 @functools.partial(jax.jit, static_argnames=("fingers", "model", "iterations"))
-def ik_and_contacts(hand, obj, points, normals, starts, fingers, model, iterations):
-    """Batched IK to the contact sets (n, nc, 3) from `starts` (n, nq), then the
-    contacts at the reached postures."""
+def ik_and_contacts(hand, obj, points, normals, starts, object_pose, fingers, model, iterations):
+    """Batched IK to the contact sets (n, nc, 3) (object frame) from `starts`
+    (n, nq), then the contacts at the reached postures."""
     idx = jnp.asarray(fingers)
     active = jnp.zeros(hand.num_fingers, bool).at[idx].set(True)
+    rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, object_pose)
 
     def one(points, normals, q0):
-        full_p = jnp.zeros((hand.num_fingers, 3)).at[idx].set(points)
-        full_n = jnp.zeros((hand.num_fingers, 3)).at[idx].set(normals)
+        full_p = jnp.zeros((hand.num_fingers, 3)).at[idx].set((points - shift) @ rot)
+        full_n = jnp.zeros((hand.num_fingers, 3)).at[idx].set(normals @ rot)
         result = ik.solve_ik(hand, ik.tip_targets(hand, full_p, full_n), active, q0,
                              iterations=iterations)
-        return result, contacts_lib.posture_contacts(hand, result.q, obj, fingers, model).contacts
+        posture = contacts_lib.posture_contacts(hand, result.q, obj, fingers, model,
+                                                object_pose=object_pose)
+        return result, posture.contacts
 
     return jax.vmap(one)(points, normals, starts)
 
 
 def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings: dict, *,
-             seed: int = 0, pool: int = 256, solver=None, ik_iterations: int = 60
-             ) -> CandidateResult:
+             seed: int = 0, pool: int = 2048, solver=None, ik_iterations: int = 60,
+             object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidateResult:
     """Sample n contact sets for `fingers`, solve IK and LP (29)/(6) for each.
 
     problem_settings: keyword arguments of `contacts.grasp_problem` (model,
-    formulation, REWS, friction, P_max...). Hand and object poses: identity
-    (the hand MJCF expressed in the object frame).
+    formulation, REWS, friction, P_max...). object_pose: the object frame's
+    pose in the hand's MJCF frame (default identity: the hand MJCF is
+    expressed in the object frame, as the stand-in is).
     """
     fingers = tuple(int(f) for f in fingers)
     clock = time.perf_counter()
     seconds = {}
     key_pool, key_sets = jax.random.split(jax.random.PRNGKey(seed))
-    identity = contacts_lib.hand_to_object(contacts_lib.IDENTITY, contacts_lib.IDENTITY)
-    workspace = workspace_samples(hand, *identity, seed=seed)
-    pts, nrm, ok = reachable_pool(hand, obj, fingers, key_pool, pool, workspace)
+    to_object = contacts_lib.hand_to_object(contacts_lib.IDENTITY, object_pose)
+    workspace = workspace_samples(hand, *to_object, seed=seed)
+    pts, nrm, ok = reachable_pool(hand, obj, fingers, key_pool, pool, workspace, object_pose)
     sets = jax.block_until_ready(sample_contact_sets(hand, fingers, pts, nrm, ok, key_sets, n))
     idx = jnp.asarray(fingers)
     starts = ik_start(hand, workspace, fingers,
                       sets.points + hand.tip_radius[idx][None, :, None] * sets.normals)
     seconds["sample"], clock = time.perf_counter() - clock, time.perf_counter()
-    ik_result, contacts = ik_and_contacts(hand, obj, sets.points, sets.normals, starts, fingers,
+    ik_result, contacts = ik_and_contacts(hand, obj, sets.points, sets.normals, starts,
+                                          object_pose, fingers,
                                           problem_settings.get("model", "fpc"), ik_iterations)
     reachable = np.asarray(ik_result.converged & sets.sampled)
     seconds["ik_contacts"], clock = time.perf_counter() - clock, time.perf_counter()

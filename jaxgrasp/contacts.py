@@ -77,32 +77,32 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
     model = ContactModel(model)
     idx = np.asarray(fingers)
     rot, shift = hand_to_object(hand_pose, object_pose)
-    centers = hand_lib.tip_centers(hand, q) @ rot.T + shift          # object frame
-    radius = hand.tip_radius
+    all_centers = hand_lib.tip_centers(hand, q) @ rot.T + shift          # object frame
+    centers, radius = all_centers[idx], hand.tip_radius[idx]
     surface = jax.vmap(lambda c: objects.closest_point(obj, c))(centers)
     outward = surface.normal
     signed = surface.distance - radius
     tip_point_obj = centers - radius[:, None] * outward
-    # Body-fixed contact points on every fingertip (only `fingers` are kept).
-    tip_point_hand = (tip_point_obj - shift) @ rot
+    # Body-fixed contact points (other fingertips: their centres, unused).
+    tip_point_hand = (all_centers.at[idx].set(tip_point_obj) - shift) @ rot
     local = jax.lax.stop_gradient(hand_lib.world_to_local(hand, q, tip_point_hand))
     jacp, jacr = hand_lib.point_jacobians(hand, q, local)
     jacp = jnp.einsum("ab,fbk->fak", rot, jacp)[idx]
     jac_dq = jnp.einsum("ab,fbkl->fakl", rot, hand_lib.point_jacobian_dq(hand, q, local))[idx]
-    normal = -outward[idx]
+    normal = -outward
     if model is ContactModel.SOFT:
         spin = jnp.einsum("ca,ab,cbk->ck", normal, rot, jacr[idx])[:, None, :]
         jacobian = jnp.concatenate([jacp, spin], axis=1)
     else:
         jacobian = jacp
-    points = surface.point[idx]
+    points = surface.point
     rad = jax.vmap(lambda p: objects.curvature_radius(obj, p))(points)
     curvature = jnp.where(jnp.isinf(rad), 0.0, 1.0 / jnp.where(jnp.isinf(rad), 1.0, rad))
     contacts = Contacts(
         position=points, normal=normal, tangent=jax.vmap(frames.default_tangent)(normal),
         curvature=curvature, jacobian=jacobian, jacobian_dq=jac_dq,
         joint_mask=hand.finger_joints[idx], finger=jnp.asarray(idx))
-    return PostureContacts(contacts=contacts, signed_distance=signed[idx], tip_point=tip_point_obj[idx])
+    return PostureContacts(contacts=contacts, signed_distance=signed, tip_point=tip_point_obj)
 
 
 def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",

@@ -26,6 +26,7 @@ Units SI; positions in the hand's MJCF world frame unless a pose is applied.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import dataclasses
 import io
 from importlib import resources
@@ -64,7 +65,8 @@ class Hand:
     tau_max (nq,) joint torque limits [N m]; stiffness (nq,) joint stiffness K
     of (1) [N m / rad]; q_lower, q_upper (nq,) joint ranges; finger_joints
     (nf, nq) 1 where joint k moves fingertip f.
-    Static: name, finger_names, joint_names, and the compiled MjModel (`mj`).
+    Static: name, finger_names, joint_names, and the fingerprint (SHA-1 of the
+    compiled model) under which `mj`, the compiled MjModel, is kept.
     """
 
     model: mjx.Model
@@ -79,7 +81,13 @@ class Hand:
     name: str = static_field()
     finger_names: tuple = static_field()
     joint_names: tuple = static_field()
-    mj: mujoco.MjModel = static_field(compare=False, hash=False)
+    fingerprint: str = static_field()
+
+    @property
+    def mj(self) -> mujoco.MjModel:
+        """The compiled MjModel (kept outside the pytree, keyed by its fingerprint, so
+        two loads of one MJCF share jit caches)."""
+        return _COMPILED[self.fingerprint]
 
     @property
     def num_joints(self) -> int:
@@ -121,6 +129,18 @@ class Hand:
 
 
 # ----------------------------------------------------------------- loading
+
+_COMPILED: dict[str, mujoco.MjModel] = {}
+
+
+def _remember(model: mujoco.MjModel) -> str:
+    """Fingerprint of a compiled model (SHA-1 of its binary form); keeps the model."""
+    buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buffer)
+    key = hashlib.sha1(buffer.tobytes()).hexdigest()
+    _COMPILED.setdefault(key, model)
+    return key
+
 
 def _shadow_spec() -> mujoco.MjSpec:
     path = resources.files("mujoco.mjx") / "test_data" / "shadow_hand" / "right_hand.xml"
@@ -264,7 +284,8 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     tau, kp = _actuated_limits(mj)
     hand = Hand(model=None, tip_center=None, tip_radius=None, tau_max=None, stiffness=None,
                 q_lower=None, q_upper=None, finger_joints=None, tip_body=(), name=name,
-                finger_names=tuple(t[0] for t in tips), joint_names=joint_names, mj=mj)
+                finger_names=tuple(t[0] for t in tips), joint_names=joint_names,
+                fingerprint=_remember(mj))
     tau = hand.joint_vector(tau_max, tau, "tau_max")
     kp = hand.joint_vector(stiffness, kp, "stiffness")
     bad = [joint_names[k] for k in range(mj.nq) if not (np.isfinite(tau[k]) and tau[k] > 0)]

@@ -1,6 +1,8 @@
 """Contacts from a hand posture on an object: Table II end to end from the stand-in MJCF,
 poses, fingertip gaps, and batched candidates, checked against MuJoCo C and HiGHS."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -165,3 +167,70 @@ def test_reachability_filter_keeps_facing_points_within_reach(standin, cylinder)
     assert not np.any(ok & ~facing)
     # The thumb (at -x) keeps no points on the far (+x) half of the cylinder.
     assert not np.any(ok[0] & (np.asarray(pts)[0, :, 0] > 0.02))
+
+
+def test_candidates_command_writes_one_record_per_candidate(tmp_path, capsys, cylinder_candidates):
+    from jaxgrasp.cli import main
+
+    out = tmp_path / "candidates.jsonl"
+    assert main(["candidates", "--n", "48", "--seed", "3", "--out", str(out)]) == 0
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["index"] for r in records] == list(range(48))
+    # Same sampling, IK and LPs as the library call with the same seed.
+    expected = [Status(int(s)).label for s in np.asarray(cylinder_candidates.solution.status)]
+    assert [r["status"] for r in records] == expected
+    for r, rho in zip(records, np.asarray(cylinder_candidates.solution.rho)):
+        assert (r["rho"] is None) == bool(np.isnan(rho))
+        if r["rho"] is not None:
+            assert r["rho"] == pytest.approx(float(rho), rel=1e-9)
+    assert "48 candidates" in capsys.readouterr().out
+
+
+def test_case_command_round_trip_matches_table2(tmp_path, capsys):
+    from jaxgrasp.cli import main
+
+    assert main(["case", "--keyframe", "table2", "--model", "soft"]) == 0
+    path = tmp_path / "case.json"
+    path.write_text(capsys.readouterr().out)
+    assert main(["solve", str(path), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    direct = solve(table2.table2_problem("soft", "uncertain"))
+    assert record["rho"] == pytest.approx(float(direct.rho), rel=1e-9)
+    np.testing.assert_allclose(record["internal_wrenches"], direct.readout.internal_wrenches,
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--hand", "nope", "--keyframe", "table2"], "--hand: hand: 'nope' is neither"),
+    (["--object", "cylinder:r=-1,h=0.02", "--keyframe", "table2"], "--object: object.r"),
+    (["--fingers", "thumb,pinky", "--keyframe", "table2"], "--fingers: finger: unknown finger 'pinky'"),
+    (["--q", "1,2"], "--q: expected 12 numbers, got 2"),
+    (["--keyframe", "nope"], "--keyframe: 'kanazawa_standin' has keyframes ['table2']"),
+    (["--keyframe", "table2", "--mu-s", "-1"], "--mu-s: expected a positive number"),
+])
+def test_case_command_rejects_bad_options(capsys, argv, fragment):
+    from jaxgrasp.cli import main
+
+    assert main(["case", *argv]) == 2
+    captured = capsys.readouterr()
+    assert fragment in captured.err and captured.out == ""
+
+
+def test_candidates_on_a_mesh_under_an_object_pose(standin):
+    """The shipped pebble mesh, turned 0.3 rad about y and lifted 2 mm: reached
+    candidates touch their sampled (object-frame) points, and their problems
+    solve as single HiGHS problems do."""
+    pebble = objects.parse_object_spec("pebble")
+    quat, _ = rotation([0, 1, 0], 0.3)
+    pose = contacts_lib.Pose(np.array([0.0, 0.002, 0.0]), quat)
+    result = candidates.generate(standin, pebble, FINGERS, 32, {"model": "soft"}, seed=1,
+                                 object_pose=pose)
+    reached = np.flatnonzero(result.reachable)
+    assert reached.size >= 5
+    for i in reached[:3]:
+        posture = contacts_lib.posture_contacts(standin, jnp.asarray(result.q[i]), pebble, FINGERS,
+                                                "soft", object_pose=pose)
+        np.testing.assert_allclose(posture.contacts.position, result.points[i], atol=1e-6)
+        np.testing.assert_allclose(posture.signed_distance, 0.0, atol=1e-6)
+        single = solve(contacts_lib.grasp_problem(posture.contacts, standin, model="soft"))
+        assert int(single.status) == int(result.solution.status[i])
