@@ -147,7 +147,8 @@ def main(argv=None):
         write_xml(params, best[2])
         hand = hand_lib.load_hand(str(XML))
         rhos, ik = rho_values(hand, q0)
-        record = {"params": params, "loss": best[0], "steps": args.steps, "seconds": elapsed,
+        record = {"params": params, "loss": best[0], "steps": args.steps, "lr": args.lr,
+                  "init": start_params, "seconds": elapsed,
                   "rho": dict(zip([f"{m}/{f}" for m, f in table2.COLUMNS], map(float, rhos))),
                   "paper": {f"{m}/{f}": table2.PAPER[(m, f)]["rho"] for m, f in table2.COLUMNS},
                   "table2_q": [float(v) for v in ik.q]}

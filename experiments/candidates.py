@@ -27,7 +27,7 @@ from jaxgrasp import candidates, objects  # noqa: E402
 from jaxgrasp import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import get_solver  # noqa: E402
 
-OBJECTS = {"cylinder": "cylinder:r=0.038,h=0.025", "pebble": "pebble"}
+OBJECTS = {"cylinder": "cylinder:r=0.038,h=0.025", "puck": "puck"}
 RESULTS = Path(__file__).resolve().parent / "results"
 
 

@@ -14,11 +14,12 @@ profile radius b sqrt(1 - t^2) (1 + k t), a = 29 mm, b = 21 mm, k = 0.12
 mass (uniform density) is the origin: the object frame of jaxgrasp.objects.
 Binary STL stores float32 vertices; the loaded mesh is what the tests use.
 
-pebble.stl: a flat, slightly lopsided pebble sized for the Kanazawa stand-in's
-Table II workspace (about the 76 mm x 25 mm cylinder): the same icosphere
-mapped through x = A sx (1 + c sz), y = H sy, z = B sz with A = 41 mm,
-H = 13.5 mm, B = 36 mm, c = 0.08 (82 mm x 27 mm x 72 mm), shifted to its
-centre of mass.
+puck.stl: an oval puck sized for the Kanazawa stand-in's Table II workspace
+(about the 76 mm x 25 mm cylinder): the rounded rectangle profile (radius 38 mm,
+height 25 mm, rim fillets of 5 mm in 8 segments, flat faces in 5 rings)
+revolved about y in 48 sections, then scaled by 1.1 along x and 0.9 along z (84 mm x 25 mm x 68 mm):
+flat faces on top and bottom, sides whose horizontal radius of curvature runs
+from about 28 mm to 51 mm, sharp-free rims. Shifted to its centre of mass.
 """
 
 from pathlib import Path
@@ -47,24 +48,38 @@ def egg_mesh(half_length=EGG_HALF_LENGTH, radius=EGG_RADIUS, taper=EGG_TAPER,
     return egg
 
 
-PEBBLE_AXES = (0.041, 0.0135, 0.036)  # A, H, B [m]
-PEBBLE_LOPSIDE = 0.08  # c
+PUCK_RADIUS, PUCK_HEIGHT, PUCK_FILLET = 0.038, 0.025, 0.005  # [m]
+PUCK_SCALE = (1.1, 1.0, 0.9)  # x, y, z
+PUCK_SECTIONS, FILLET_SEGMENTS, FLAT_RINGS = 48, 8, 5
 
 
-def pebble_mesh(axes=PEBBLE_AXES, lopside=PEBBLE_LOPSIDE, subdivisions=EGG_SUBDIVISIONS):
-    """The pebble as a trimesh, thin along y, centre of mass at the origin."""
-    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
-    unit = np.asarray(sphere.vertices)
-    vertices = np.asarray(axes) * unit
-    vertices[:, 0] *= 1.0 + lopside * unit[:, 2]
-    pebble = trimesh.Trimesh(vertices=vertices, faces=sphere.faces, process=False)
-    pebble.apply_translation(-pebble.center_mass)
-    return pebble
+def puck_mesh(radius=PUCK_RADIUS, height=PUCK_HEIGHT, fillet=PUCK_FILLET, scale=PUCK_SCALE,
+              sections=PUCK_SECTIONS, segments=FILLET_SEGMENTS):
+    """The oval puck as a trimesh, axis along y, centre of mass at the origin."""
+    half = height / 2
+    angles = np.linspace(0.0, np.pi / 2, segments + 1)
+    lower = np.stack([radius - fillet + fillet * np.sin(angles),
+                      -half + fillet - fillet * np.cos(angles)], axis=1)
+    upper = np.stack([radius - fillet + fillet * np.cos(angles),
+                      half - fillet + fillet * np.sin(angles)], axis=1)
+    # Flat top and bottom in rings of at most 7 mm, so the curvature estimate's
+    # two face rings around a face-centre point stay on the flat face.
+    flat = np.linspace(0.0, radius - fillet, FLAT_RINGS + 1)[:-1]
+    bottom = np.stack([flat, np.full_like(flat, -half)], axis=1)
+    top = np.stack([flat[::-1], np.full_like(flat, half)], axis=1)
+    profile = np.concatenate([bottom, lower, upper, top])
+    # trimesh revolves (radius, height) profiles about its z axis: map z -> y.
+    puck = trimesh.creation.revolve(profile, sections=sections)
+    puck.vertices = puck.vertices[:, [0, 2, 1]] * np.asarray(scale)
+    if puck.volume < 0:
+        puck.invert()
+    puck.apply_translation(-puck.center_mass)
+    return puck
 
 
 def main():
     OBJECTS_DIR.mkdir(parents=True, exist_ok=True)
-    for name, mesh in (("egg", egg_mesh()), ("pebble", pebble_mesh())):
+    for name, mesh in (("egg", egg_mesh()), ("puck", puck_mesh())):
         path = OBJECTS_DIR / f"{name}.stl"
         mesh.export(path, file_type="stl")
         print(f"{path}: {len(mesh.faces)} faces, watertight={mesh.is_watertight}, "

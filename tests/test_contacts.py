@@ -217,18 +217,18 @@ def test_case_command_rejects_bad_options(capsys, argv, fragment):
 
 
 def test_candidates_on_a_mesh_under_an_object_pose(standin):
-    """The shipped pebble mesh, turned 0.3 rad about y and lifted 2 mm: reached
+    """The shipped puck mesh, turned 0.3 rad about y and lifted 2 mm: reached
     candidates touch their sampled (object-frame) points, and their problems
     solve as single HiGHS problems do."""
-    pebble = objects.parse_object_spec("pebble")
+    puck = objects.parse_object_spec("puck")
     quat, _ = rotation([0, 1, 0], 0.3)
     pose = contacts_lib.Pose(np.array([0.0, 0.002, 0.0]), quat)
-    result = candidates.generate(standin, pebble, FINGERS, 32, {"model": "soft"}, seed=1,
+    result = candidates.generate(standin, puck, FINGERS, 32, {"model": "soft"}, seed=1,
                                  object_pose=pose)
     reached = np.flatnonzero(result.reachable)
     assert reached.size >= 5
     for i in reached[:3]:
-        posture = contacts_lib.posture_contacts(standin, jnp.asarray(result.q[i]), pebble, FINGERS,
+        posture = contacts_lib.posture_contacts(standin, jnp.asarray(result.q[i]), puck, FINGERS,
                                                 "soft", object_pose=pose)
         np.testing.assert_allclose(posture.contacts.position, result.points[i], atol=1e-6)
         np.testing.assert_allclose(posture.signed_distance, 0.0, atol=1e-6)
