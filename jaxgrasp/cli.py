@@ -197,6 +197,23 @@ def _problem_settings(args) -> dict:
                 p_max_finger=args.p_max_finger, facets=args.facets)
 
 
+def _object_pose(args):
+    """contacts.Pose of the object in the hand's MJCF frame from --object-pose."""
+    import numpy as np
+
+    from .contacts import IDENTITY, Pose
+
+    if args.object_pose is None:
+        return IDENTITY
+    values = _floats(args.object_pose, "--object-pose")
+    if len(values) not in (3, 7):
+        raise UsageError("--object-pose: expected x,y,z or x,y,z,qw,qx,qy,qz")
+    quat = np.array(values[3:] if len(values) == 7 else [1.0, 0.0, 0.0, 0.0])
+    if not np.linalg.norm(quat) > 0:
+        raise UsageError("--object-pose: the quaternion must be nonzero")
+    return Pose(np.array(values[:3]), quat / np.linalg.norm(quat))
+
+
 def _usage_errors(command):
     """Run a command, turning UsageError into 'error: ...' and exit status 2."""
     def run(args):
@@ -227,7 +244,8 @@ def cmd_case(args) -> int:
         q = np.array(hand.mj.key(args.keyframe).qpos)
     else:
         q = np.array(_floats(args.q, "--q", hand.num_joints))
-    posture = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"])
+    posture = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"],
+                                            object_pose=_object_pose(args))
     for f, gap in zip(fingers, np.asarray(posture.signed_distance)):
         if abs(gap) > 1e-4:
             print(f"warning: fingertip {hand.finger_names[f]!r} is {gap * 1e3:+.2f} mm from the "
@@ -255,7 +273,8 @@ def cmd_candidates(args) -> int:
     except ValueError as e:
         raise UsageError(f"--solver: {e}") from None
     start = time.perf_counter()
-    result = candidates.generate(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver)
+    result = candidates.generate(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver,
+                                 object_pose=_object_pose(args))
     elapsed = time.perf_counter() - start
     records = result.records(hand)
     with open(args.out, "w") as f:
@@ -279,6 +298,8 @@ def _grasp_options(p):
     p.add_argument("--object", default="cylinder:r=0.038,h=0.025",
                    help="primitive spec (cylinder:r=..,h=.., box:x=..,y=..,z=.., sphere:r=.., "
                    "capsule:r=..,h=..), a shipped mesh name or a mesh path")
+    p.add_argument("--object-pose", help="the object frame's pose in the hand's MJCF frame: "
+                   "x,y,z[,qw,qx,qy,qz] (default: identity, the stand-in's convention)")
     p.add_argument("--fingers", help="comma-separated finger names (default: thumb,index,middle "
                    "for the stand-in, else all)")
     p.add_argument("--model", choices=["fpc", "soft"], default="fpc")

@@ -186,6 +186,16 @@ def test_candidates_command_writes_one_record_per_candidate(tmp_path, capsys, cy
     assert "48 candidates" in capsys.readouterr().out
 
 
+def test_case_command_object_pose_opens_a_gap(capsys):
+    from jaxgrasp.cli import main
+
+    assert main(["case", "--keyframe", "table2", "--object-pose", "0.002,0,0"]) == 0
+    captured = capsys.readouterr()
+    assert "fingertip 'thumb' is +2.00 mm from the surface" in captured.err
+    case = json.loads(captured.out)
+    np.testing.assert_allclose(case["contacts"][0]["position"], [-table2.RADIUS, 0, 0], atol=1e-9)
+
+
 def test_case_command_round_trip_matches_table2(tmp_path, capsys):
     from jaxgrasp.cli import main
 
@@ -207,6 +217,7 @@ def test_case_command_round_trip_matches_table2(tmp_path, capsys):
     (["--q", "1,2"], "--q: expected 12 numbers, got 2"),
     (["--keyframe", "nope"], "--keyframe: 'kanazawa_standin' has keyframes ['table2']"),
     (["--keyframe", "table2", "--mu-s", "-1"], "--mu-s: expected a positive number"),
+    (["--keyframe", "table2", "--object-pose", "1,2"], "--object-pose: expected x,y,z or"),
 ])
 def test_case_command_rejects_bad_options(capsys, argv, fragment):
     from jaxgrasp.cli import main
