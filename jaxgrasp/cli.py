@@ -7,6 +7,8 @@
                                            the grasp case of a hand posture on an object
   jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out FILE.jsonl
                                            sample N contact sets, IK, rho* for each
+  jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
+                                           the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
 
 Exit status: 0 when every case was read and solved (whatever its grasp status),
 1 when some case had bad input (each gets its own error line or record),
@@ -292,6 +294,28 @@ def cmd_candidates(args) -> int:
     return 0
 
 
+@_usage_errors
+def cmd_fig6(args) -> int:
+    from . import fig6
+    from .lp import get_solver
+
+    p_max = _floats(args.p_max, "--p-max")
+    if any(p < 0 for p in p_max) or not args.cm_max > 0 or args.cm_points < 2:
+        raise UsageError("--p-max values must be >= 0, --cm-max > 0 and --cm-points >= 2")
+    try:
+        solver = get_solver(args.solver)
+    except ValueError as e:
+        raise UsageError(f"--solver: {e}") from None
+    result = fig6.sweep(p_max_mm=p_max, cm_max_mm=args.cm_max, cm_points=args.cm_points,
+                        solver=solver)
+    tolerated = fig6.tolerated_p_max(2.0, "fpc", solver=solver)
+    found = fig6.claims(result, tolerated)
+    paths = fig6.write(result, found, args.out, tolerated)
+    print(fig6.format_summary(result, found))
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
 def _grasp_options(p):
     p.add_argument("--hand", default="kanazawa_standin",
                    help="registry name (kanazawa_standin, shadow) or MJCF path")
@@ -339,6 +363,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .jsonl, one record per candidate")
     p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.set_defaults(func=cmd_candidates)
+    p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in")
+    p.add_argument("--out", default="experiments/results", help="output folder (fig6.csv/json/png)")
+    p.add_argument("--p-max", default="0,1,2,3", help="P_max values [mm] (default 0,1,2,3)")
+    p.add_argument("--cm-max", type=float, default=20.0, help="largest CM deviation [mm]")
+    p.add_argument("--cm-points", type=int, default=201, help="CM-deviation points per curve")
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.set_defaults(func=cmd_fig6)
     return parser
 
 
