@@ -7,6 +7,8 @@
                                            the grasp case of a hand posture on an object
   jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out FILE.jsonl
                                            sample N contact sets, IK, rho* for each
+  jaxgrasp capacity CASE(.json|.jsonl) (--load | --cm-box DX,DY,DZ | --force FX,FY,FZ) [--json]
+                                           the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
                                            the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
 
@@ -316,6 +318,59 @@ def cmd_fig6(args) -> int:
     return 0
 
 
+CAPACITY_MEANING = {
+    "load": "largest load = t x the case's load (REWS scaled by t)",
+    "cm_box": "largest CM box = t x the given half-widths, at the case's load",
+    "force": "largest extra force at the CM = t x the given force, on top of the REWS",
+}
+
+
+@_usage_errors
+def cmd_capacity(args) -> int:
+    import numpy as np
+
+    from . import capacity
+    from .case import CaseError, decode, parse_case
+    from .lp import get_solver
+
+    chosen = [k for k in ("load", "cm_box", "force") if getattr(args, k)]
+    if len(chosen) != 1:
+        raise UsageError("give exactly one of --load, --cm-box and --force")
+    kind = chosen[0]
+    try:
+        solver = get_solver(args.solver)
+    except ValueError as e:
+        raise UsageError(f"--solver: {e}") from None
+    if not os.path.exists(args.case):
+        raise UsageError(f"{args.case}: no such file")
+    bad = 0
+    for label, line, text in _cases(args.case):
+        try:
+            problem = parse_case(decode(text))
+        except CaseError as e:
+            bad += 1
+            print(f"error: {label}: {e}", file=sys.stderr)
+            continue
+        rews = np.asarray(problem.rews)
+        if kind == "load":
+            base, direction = capacity.load_directions(rews)
+        elif kind == "cm_box":
+            base, direction = capacity.cm_directions(rews, _floats(args.cm_box, "--cm-box", 3))
+        else:
+            base, direction = capacity.force_directions(rews, _floats(args.force, "--force", 3))
+        result = capacity.solve_capacity(problem, base, direction, solver=solver)
+        status = capacity.CapacityStatus(int(result.status))
+        t = None if np.isnan(result.t) else float(result.t)
+        record = {"case": args.case, "line": line, "kind": kind, "status": status.label, "t": t,
+                  "meaning": CAPACITY_MEANING[kind]}
+        if args.json:
+            print(json.dumps(record))
+        else:
+            shown = "n/a" if t is None else f"{t:.6g}"
+            print(f"{label}: t = {shown} ({status.label}); {CAPACITY_MEANING[kind]}")
+    return 1 if bad else 0
+
+
 def _grasp_options(p):
     p.add_argument("--hand", default="kanazawa_standin",
                    help="registry name (kanazawa_standin, shadow) or MJCF path")
@@ -363,6 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .jsonl, one record per candidate")
     p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.set_defaults(func=cmd_candidates)
+    p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
+    p.add_argument("case", help="a .json case file or a .jsonl file of cases")
+    p.add_argument("--load", action="store_true", help="scale the whole REWS (largest load)")
+    p.add_argument("--cm-box", help="CM-box half-widths DX,DY,DZ [m] scaled by t, at the case's load")
+    p.add_argument("--force", help="an extra force FX,FY,FZ [N] at the CM scaled by t")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.set_defaults(func=cmd_capacity)
     p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in")
     p.add_argument("--out", default="experiments/results", help="output folder (fig6.csv/json/png)")
     p.add_argument("--p-max", default="0,1,2,3", help="P_max values [mm] (default 0,1,2,3)")

@@ -1,0 +1,126 @@
+"""REWS capacity: the largest t such that the REWS with vertices a_l + t b_l is
+supported with rho <= 1, as one LP.
+
+Every row of (29) / (6) is affine in the total contact wrench
+w_c = -G+ w_vl + E gamma (program.py): alpha . w_c + rho_coef rho <= 0 (|phi|
+terms sign-enumerated). With rho = 1 and w_vl = a_l + t b_l a row becomes
+
+    (alpha E) gamma - (alpha G+ b_l) t <= -rho_coef + alpha G+ a_l,
+
+linear in x = [gamma; t]; maximise t. The t coefficient differs per vertex, so
+the rows are not collapsed over the REWS (R rows per vertex). Two more rows
+keep 0 <= t <= T_CAP. Uses:
+  - largest load: a = 0, b = the REWS of a 1 N load (t = W_max = 1/rho*(1 N));
+  - largest CM deviation at a fixed load: a_l = the load, b_l = the moments of
+    the CM-box corners (`cm_directions`);
+  - largest disturbance force along f: a = the REWS, b_l = [f; 0] (`force_directions`).
+Statuses: optimal; unbounded (t reached T_CAP: the direction costs nothing);
+infeasible_at_zero (the a_l alone are not supported); invalid_input;
+not_converged. t is NaN unless optimal or unbounded.
+"""
+
+from __future__ import annotations
+
+import enum
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import margins as margins_lib
+from .lp import HiGHS, LPStatus
+from .program import enumerate_signs, external_part, grasp_terms, program_rows, validity
+from .types import LP, GraspProblem, pytree_dataclass
+
+T_CAP = 1e6
+
+
+class CapacityStatus(enum.IntEnum):
+    OPTIMAL = 0
+    UNBOUNDED = 1
+    INFEASIBLE_AT_ZERO = 2
+    INVALID_INPUT = 3
+    NOT_CONVERGED = 4
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@pytree_dataclass
+class Capacity:
+    """t (..) the largest scale (NaN unless optimal/unbounded), status (..) CapacityStatus,
+    gamma (.., ng) the internal-force coordinates at the optimum."""
+
+    t: jax.Array
+    status: jax.Array
+    gamma: jax.Array
+
+
+def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array]:
+    """The LP over x = [gamma; t] for one grasp; base, direction (nv, 6). Returns (lp, valid)."""
+    G_pinv, E, full_rank = grasp_terms(problem)
+    margins = margins_lib.compute_margins(problem, G_pinv)
+    rows = enumerate_signs(problem, program_rows(problem, margins))
+    a_ext = external_part(problem.replace(rews=base), G_pinv)        # -G+ a_l (nv, nc r)
+    b_ext = external_part(problem.replace(rews=direction), G_pinv)   # -G+ b_l
+    nv, ng = a_ext.shape[0], E.shape[1]
+    gamma_part = jnp.tile(rows.alpha @ E, (nv, 1))
+    t_part = (rows.alpha @ b_ext.T).T.reshape(-1, 1)
+    rhs = (-rows.rho_coef[None, :] - (rows.alpha @ a_ext.T).T).reshape(-1)
+    bounds = jnp.zeros((2, ng + 1)).at[0, ng].set(-1.0).at[1, ng].set(1.0)
+    A = jnp.concatenate([jnp.concatenate([gamma_part, t_part], axis=1), bounds])
+    b = jnp.concatenate([rhs, jnp.array([0.0, T_CAP])])
+    c = jnp.zeros(ng + 1).at[ng].set(-1.0)
+    return LP(c=c, A=A, b=b), validity(problem, full_rank) & margins.friction_feasible
+
+
+def solve_capacity(problem: GraspProblem, base, direction, solver=None) -> Capacity:
+    """Largest t for one grasp or a batch (leading axis on problem, base, direction)."""
+    solver = HiGHS() if solver is None else solver
+    batched = np.ndim(problem.rews) == 3
+    build = jax.jit(jax.vmap(capacity_lp) if batched else capacity_lp)
+    lp, valid = build(problem, jnp.asarray(base), jnp.asarray(direction))
+    valid = np.atleast_1d(np.asarray(valid))
+    sol = solver.solve(lp, mask=valid)
+    lp_status = np.atleast_1d(np.asarray(sol.status))
+    x = np.atleast_2d(np.asarray(sol.x, dtype=float))
+    t = x[:, -1]
+    status = np.full(lp_status.shape, int(CapacityStatus.NOT_CONVERGED))
+    optimal = lp_status == LPStatus.OPTIMAL
+    status[optimal] = CapacityStatus.OPTIMAL
+    status[optimal & (t >= T_CAP * (1 - 1e-9))] = CapacityStatus.UNBOUNDED
+    status[lp_status == LPStatus.PRIMAL_INFEASIBLE] = CapacityStatus.INFEASIBLE_AT_ZERO
+    status[~valid] = CapacityStatus.INVALID_INPUT
+    t = np.where(optimal, t, np.nan)
+    gamma = np.where(optimal[:, None], x[:, :-1], np.nan)
+    if not batched:
+        return Capacity(t=t[0], status=status[0], gamma=gamma[0])
+    return Capacity(t=t, status=status, gamma=gamma)
+
+
+def load_directions(rews):
+    """(a, b) for the largest load factor: a = 0, b = the REWS itself."""
+    rews = np.asarray(rews, float)
+    return np.zeros_like(rews), rews
+
+
+def cm_directions(rews, half_widths):
+    """(a, b) for the largest CM box: every vertex l and box corner k gives the
+    vertex w_l + t [0; (s_k * half_widths) x f_l] (t scales the half-widths)."""
+    rews = np.asarray(rews, float)
+    corners = np.array(list(itertools.product((1.0, -1.0), repeat=3))) * np.asarray(half_widths)
+    base, direction = [], []
+    for w in rews:
+        for r in corners:
+            base.append(w)
+            direction.append(np.concatenate([np.zeros(3), np.cross(r, w[:3])]))
+    return np.array(base), np.array(direction)
+
+
+def force_directions(rews, force):
+    """(a, b) for the largest extra force along `force` at the CM, added to every vertex."""
+    rews = np.asarray(rews, float)
+    b = np.broadcast_to(np.concatenate([np.asarray(force, float), np.zeros(3)]), rews.shape)
+    return rews, np.array(b)

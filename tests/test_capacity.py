@@ -1,0 +1,71 @@
+"""The REWS capacity LP against independent routes: 1 / rho*(1 N), the Fig. 6 sweep, and
+re-solving (29) at the found scale (rho* = 1 there, > 1 just beyond)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import capacity, fig6, table2
+from jaxgrasp.capacity import CapacityStatus
+from jaxgrasp.solve import solve
+from jaxgrasp.types import Status
+
+
+@pytest.fixture(scope="module", params=["fpc", "soft"])
+def problem(request):
+    return table2.table2_problem(request.param, "uncertain")
+
+
+def test_largest_load_is_one_over_rho(problem):
+    result = capacity.solve_capacity(problem, *capacity.load_directions(problem.rews))
+    assert CapacityStatus(int(result.status)) is CapacityStatus.OPTIMAL
+    assert float(result.t) == pytest.approx(1.0 / float(solve(problem).rho), rel=1e-7)
+
+
+def test_largest_cm_box_matches_the_fig6_sweep():
+    sweep = fig6.sweep(models=("fpc",), p_max_mm=(3.0,), cm_max_mm=8.0, cm_points=3)
+    load = float(sweep.load[0, 0, 1])  # the largest load with a 4 mm CM box
+    base = table2.table2_problem("fpc", "uncertain")
+    problem = base.replace(rews=jnp.asarray(fig6.rews_vertices(load, 0.0)[:2]))
+    result = capacity.solve_capacity(problem, *capacity.cm_directions(problem.rews, (1e-3, 0, 1e-3)))
+    assert float(result.t) == pytest.approx(4.0, rel=1e-6)  # mm
+
+
+def test_largest_force_resolves_to_rho_one(problem):
+    base, direction = capacity.force_directions(problem.rews, (0.0, 0.0, 1.0))
+    result = capacity.solve_capacity(problem, base, direction)
+    t = float(result.t)
+    assert CapacityStatus(int(result.status)) is CapacityStatus.OPTIMAL and t > 0
+    at = solve(problem.replace(rews=jnp.asarray(base + t * direction)))
+    assert float(at.rho) == pytest.approx(1.0, abs=1e-7)
+    beyond = solve(problem.replace(rews=jnp.asarray(base + 1.01 * t * direction)))
+    assert Status(int(beyond.status)) in (Status.CANNOT_GRASP, Status.FRICTION_INFEASIBLE)
+
+
+def test_statuses_and_batch(problem):
+    rews = np.asarray(problem.rews)
+    zero = capacity.solve_capacity(problem, rews, np.zeros_like(rews))
+    assert CapacityStatus(int(zero.status)) is CapacityStatus.UNBOUNDED
+    heavy = capacity.solve_capacity(problem, 1e3 * rews, rews)  # 1 kN is not supported
+    assert CapacityStatus(int(heavy.status)) is CapacityStatus.INFEASIBLE_AT_ZERO
+    assert np.isnan(float(heavy.t))
+    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), problem, problem)
+    a, b = capacity.load_directions(rews)
+    both = capacity.solve_capacity(batch, np.stack([a, a]), np.stack([b, 2 * b]))
+    single = capacity.solve_capacity(problem, a, b)
+    np.testing.assert_allclose(both.t, [float(single.t), float(single.t) / 2], rtol=1e-9)
+
+
+def test_capacity_command(capsys):
+    import json
+
+    from jaxgrasp.cli import main
+
+    case = "configs/cases/table2_fpc_uncertain.json"
+    assert main(["capacity", case, "--load", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    expected = 1.0 / float(solve(table2.table2_problem("fpc", "uncertain")).rho)
+    assert record["status"] == "optimal" and record["t"] == pytest.approx(expected, rel=1e-7)
+    assert main(["capacity", case, "--load", "--force", "1,0,0"]) == 2
+    assert "exactly one of" in capsys.readouterr().err
