@@ -67,6 +67,7 @@ class CandidateResult:
     reachable: np.ndarray
     solution: GraspSolution
     seconds: dict  # wall time per stage: sample, ik_contacts, lp (including compilation)
+    problem: object = None  # the batched GraspProblem (n leading), for further analysis
 
     def records(self, hand: hand_lib.Hand):
         """JSON-ready record per candidate."""
@@ -247,4 +248,5 @@ def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings:
     return CandidateResult(fingers=fingers, points=np.asarray(sets.points),
                            normals=np.asarray(sets.normals), q=np.asarray(ik_result.q),
                            ik_error=np.asarray(ik_result.error)[:, np.asarray(fingers)],
-                           reachable=reachable, solution=solution, seconds=seconds)
+                           reachable=reachable, solution=solution, seconds=seconds,
+                           problem=problem)

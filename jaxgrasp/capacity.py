@@ -76,13 +76,16 @@ def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array]:
     return LP(c=c, A=A, b=b), validity(problem, full_rank) & margins.friction_feasible
 
 
-def solve_capacity(problem: GraspProblem, base, direction, solver=None) -> Capacity:
-    """Largest t for one grasp or a batch (leading axis on problem, base, direction)."""
+def solve_capacity(problem: GraspProblem, base, direction, solver=None, mask=None) -> Capacity:
+    """Largest t for one grasp or a batch (leading axis on problem, base, direction);
+    mask (batch,): lanes to solve (the others are reported invalid_input)."""
     solver = HiGHS() if solver is None else solver
     batched = np.ndim(problem.rews) == 3
     build = jax.jit(jax.vmap(capacity_lp) if batched else capacity_lp)
     lp, valid = build(problem, jnp.asarray(base), jnp.asarray(direction))
     valid = np.atleast_1d(np.asarray(valid))
+    if mask is not None:
+        valid = valid & np.atleast_1d(np.asarray(mask, bool))
     sol = solver.solve(lp, mask=valid)
     lp_status = np.atleast_1d(np.asarray(sol.status))
     x = np.atleast_2d(np.asarray(sol.x, dtype=float))

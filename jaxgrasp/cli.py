@@ -7,6 +7,8 @@
                                            the grasp case of a hand posture on an object
   jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out FILE.jsonl
                                            sample N contact sets, IK, rho* for each
+  jaxgrasp rank --hand H --object O --n N [--top K] --out DIR
+                                           rank candidates by rho* (29), max load, max CM deviation
   jaxgrasp capacity CASE(.json|.jsonl) (--load | --cm-box DX,DY,DZ | --force FX,FY,FZ) [--json]
                                            the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
@@ -318,6 +320,54 @@ def cmd_fig6(args) -> int:
     return 0
 
 
+@_usage_errors
+def cmd_rank(args) -> int:
+    from pathlib import Path
+
+    from . import rank
+    from .lp import get_solver
+    from .plot import ranking_png
+
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = _problem_settings(args)
+    if args.n < 1 or args.top < 1:
+        raise UsageError("--n and --top must be positive")
+    try:
+        solver = get_solver(args.solver)
+    except ValueError as e:
+        raise UsageError(f"--solver: {e}") from None
+    ranking = rank.rank(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver)
+    found = rank.agreement(ranking, args.top)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    records = rank.records(ranking, hand)
+    with open(out / "rank.jsonl", "w") as f:
+        for record in records:
+            f.write(json.dumps(record) + "\n")
+    (out / "rank_summary.json").write_text(json.dumps(found, indent=1) + "\n")
+    ranking_png(ranking, out / "rank.png")
+    print(f"{args.n} candidates, {len(ranking.order)} solved; top {args.top} by rho* of (29):")
+    print(f"{'rank':>4} {'cand':>5} {'rho(29)':>8} {'rho(6)':>8} {'load N':>7} {'CM mm':>6}  "
+          "contact points [mm]")
+    for r in records[:args.top]:
+        if r["rank"] is None:
+            break
+        def fmt(v, spec):
+            return "n/a" if v is None else format(v, spec)
+        points = " ".join("(" + ",".join(f"{1e3 * v:.0f}" for v in p) + ")" for p in r["points"])
+        print(f"{r['rank']:>4} {r['index']:>5} {fmt(r['rho_uncertain'], '8.4f')} "
+              f"{fmt(r['rho_conventional'], '8.4f')} {fmt(r['max_load_N'], '7.3f')} "
+              f"{fmt(r['max_cm_mm'], '6.2f')}  {points}")
+    spearman = "n/a" if found["spearman"] is None else f"{found['spearman']:.3f}"
+    print(f"Spearman rank correlation of (29) and (6) over {found['solved_by_both']} candidates: "
+          f"{spearman}; {len(found['swapped_pairs_in_top'])} pairs of the top {args.top} swap "
+          f"order under (6); the best by (6) (candidate {found['conventional_best']}) ranks "
+          f"{'n/a' if found['conventional_best_rank_by_29'] is None else found['conventional_best_rank_by_29'] + 1} "
+          "by (29)")
+    print(f"wrote {out / 'rank.jsonl'}, {out / 'rank_summary.json'}, {out / 'rank.png'}")
+    return 0
+
+
 CAPACITY_MEANING = {
     "load": "largest load = t x the case's load (REWS scaled by t)",
     "cm_box": "largest CM box = t x the given half-widths, at the case's load",
@@ -418,6 +468,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .jsonl, one record per candidate")
     p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.set_defaults(func=cmd_candidates)
+    p = sub.add_parser("rank", help="rank sampled candidates by rho* (29), max load, max CM")
+    _grasp_options(p)
+    p.add_argument("--n", type=int, default=1024)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--top", type=int, default=10)
+    p.add_argument("--out", required=True, help="output folder (rank.jsonl, rank_summary.json, rank.png)")
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.set_defaults(func=cmd_rank)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
     p.add_argument("--load", action="store_true", help="scale the whole REWS (largest load)")

@@ -1,0 +1,106 @@
+"""Grasp-candidate ranking: rho* of (29), the largest load, the largest CM deviation,
+and the conventional rho* of (6) beside them.
+
+Scores per candidate (all batched):
+  rho_uncertain: rho* of (29) at the settings' load; the ranking key (lower is better);
+  max_load_N: the largest supportable load, settings' load / rho* (homogeneity, NOTES.md);
+  max_cm_mm: the largest CM box half-width (x and z, as in Sec. V-A) at the settings'
+    load with rho <= 1 (the capacity LP, `capacity.cm_directions`);
+  rho_conventional: rho* of (6) for the same contacts.
+Unsolved scores are None with the candidate's status. `agreement` compares the
+uncertainty-aware ranking with the conventional one: Spearman's rank
+correlation over candidates solved by both, and the pairs among the top K whose
+order the two LPs swap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.stats
+
+from . import candidates, capacity
+from .solve import solve
+from .types import Formulation, Status
+
+CM_UNIT = 1e-3  # [m]: max_cm_mm = t * 1 mm
+
+
+@dataclasses.dataclass(frozen=True)
+class Ranking:
+    """order: candidate indices best first (solved ones, by rho_uncertain); scores
+    (n,) arrays with NaN where unsolved; status (n,) of (29); result: the candidates."""
+
+    order: np.ndarray
+    rho_uncertain: np.ndarray
+    rho_conventional: np.ndarray
+    max_load: np.ndarray
+    max_cm_mm: np.ndarray
+    status: np.ndarray
+    result: candidates.CandidateResult
+
+
+def _solved(status):
+    return np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+
+
+def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None) -> Ranking:
+    """Generate n candidates and score every reachable one."""
+    settings = {**settings, "formulation": "uncertain"}
+    result = candidates.generate(hand, obj, fingers, n, settings, seed=seed, solver=solver)
+    status = np.asarray(result.solution.status)
+    rho = np.where(_solved(status), np.asarray(result.solution.rho), np.nan)
+    problem = result.problem
+    conventional = solve(problem.replace(formulation=Formulation.CONVENTIONAL), solver=solver)
+    conv_status = np.where(result.reachable, np.asarray(conventional.status), Status.UNREACHABLE)
+    rho_conv = np.where(_solved(conv_status), np.asarray(conventional.rho), np.nan)
+    rews = np.asarray(problem.rews)
+    base, direction = zip(*(capacity.cm_directions(r, (CM_UNIT, 0.0, CM_UNIT)) for r in rews))
+    cm = capacity.solve_capacity(problem, np.stack(base), np.stack(direction), solver=solver,
+                                 mask=_solved(status))
+    cm_ok = np.asarray(cm.status) == capacity.CapacityStatus.OPTIMAL
+    max_cm = np.where(cm_ok, np.asarray(cm.t), np.nan)
+    load = settings.get("load", 1.0)
+    max_load = np.where(_solved(status), load / rho, np.where(
+        status == Status.FRICTION_INFEASIBLE, 0.0, np.nan))
+    solved = np.flatnonzero(_solved(status))
+    order = solved[np.argsort(rho[solved], kind="stable")]
+    return Ranking(order=order, rho_uncertain=rho, rho_conventional=rho_conv, max_load=max_load,
+                   max_cm_mm=max_cm, status=status, result=result)
+
+
+def agreement(ranking: Ranking, top: int = 10) -> dict:
+    """Spearman correlation of the (29) and (6) rankings, and swapped pairs in the top K."""
+    both = np.isfinite(ranking.rho_uncertain) & np.isfinite(ranking.rho_conventional)
+    rho_s = (float(scipy.stats.spearmanr(ranking.rho_uncertain[both],
+                                         ranking.rho_conventional[both]).statistic)
+             if both.sum() >= 3 else None)
+    head = [i for i in ranking.order[:top] if both[i]]
+    swaps = [(int(i), int(j)) for a, i in enumerate(head) for j in head[a + 1:]
+             if ranking.rho_conventional[i] > ranking.rho_conventional[j]]
+    conventional_best = (int(np.flatnonzero(both)[np.argmin(ranking.rho_conventional[both])])
+                         if both.any() else None)
+    where = (int(np.flatnonzero(ranking.order == conventional_best)[0])
+             if conventional_best is not None and conventional_best in ranking.order else None)
+    return {"solved_by_both": int(both.sum()), "spearman": rho_s, "top": top,
+            "swapped_pairs_in_top": swaps, "conventional_best": conventional_best,
+            "conventional_best_rank_by_29": where}
+
+
+def records(ranking: Ranking, hand) -> list[dict]:
+    """One JSON-ready record per candidate, best first, then the unsolved."""
+    def num(a, i):
+        return None if np.isnan(a[i]) else float(a[i])
+
+    base = ranking.result.records(hand)
+    rest = [i for i in range(len(base)) if i not in set(ranking.order.tolist())]
+    out = []
+    for position, i in enumerate(list(ranking.order) + rest):
+        record = dict(base[i])
+        record.update(rank=position + 1 if position < len(ranking.order) else None,
+                      rho_uncertain=num(ranking.rho_uncertain, i),
+                      rho_conventional=num(ranking.rho_conventional, i),
+                      max_load_N=num(ranking.max_load, i), max_cm_mm=num(ranking.max_cm_mm, i))
+        out.append(record)
+    return out

@@ -1,0 +1,62 @@
+"""Candidate ranking: each score against an independent single-grasp solve."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import contacts as contacts_lib
+from jaxgrasp import hand as hand_lib
+from jaxgrasp import objects, rank, table2
+from jaxgrasp.solve import solve
+
+
+@pytest.fixture(scope="module")
+def setup():
+    hand = hand_lib.load_hand("kanazawa_standin")
+    obj = objects.parse_object_spec(table2.OBJECT_SPEC)
+    return hand, obj, rank.rank(hand, obj, (0, 1, 2), 256, {"model": "fpc"}, seed=0)
+
+
+def test_scores_match_single_solves(setup):
+    hand, obj, ranking = setup
+    assert len(ranking.order) >= 3
+    rho = ranking.rho_uncertain[ranking.order]
+    assert np.all(np.diff(rho) >= 0)
+    np.testing.assert_allclose(ranking.max_load[ranking.order], 1.0 / rho, rtol=1e-12)
+    for i in ranking.order[:2]:
+        q = jnp.asarray(ranking.result.q[i])
+        touch = contacts_lib.posture_contacts(hand, q, obj, (0, 1, 2), "fpc")
+        conventional = solve(contacts_lib.grasp_problem(touch.contacts, hand,
+                                                        formulation="conventional"))
+        assert ranking.rho_conventional[i] == pytest.approx(float(conventional.rho), rel=1e-7)
+        t = ranking.max_cm_mm[i]
+        at = solve(contacts_lib.grasp_problem(touch.contacts, hand,
+                                              cm_deviation=(t * 1e-3, 0.0, t * 1e-3)))
+        assert float(at.rho) == pytest.approx(1.0, abs=1e-7)
+
+
+def test_agreement_reports_real_swaps(setup):
+    _, _, ranking = setup
+    found = rank.agreement(ranking, top=10)
+    for i, j in found["swapped_pairs_in_top"]:
+        assert ranking.rho_uncertain[i] <= ranking.rho_uncertain[j]
+        assert ranking.rho_conventional[i] > ranking.rho_conventional[j]
+    best = found["conventional_best"]
+    assert ranking.rho_conventional[best] == np.nanmin(
+        np.where(np.isfinite(ranking.rho_uncertain), ranking.rho_conventional, np.nan))
+
+
+def test_rank_command_writes_best_first(tmp_path, capsys, setup):
+    from jaxgrasp.cli import main
+
+    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--out", str(tmp_path)]) == 0
+    records = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
+    assert len(records) == 256
+    ranked = [r for r in records if r["rank"] is not None]
+    assert [r["rank"] for r in ranked] == list(range(1, len(ranked) + 1))
+    assert [r["index"] for r in ranked] == [int(i) for i in setup[2].order]
+    assert (tmp_path / "rank.png").read_bytes()[:4] == b"\x89PNG"
+    assert "Spearman" in capsys.readouterr().out
