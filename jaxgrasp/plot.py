@@ -38,20 +38,28 @@ def ranking_png(ranking, path):
     """Distribution of rho* (29) and (6) over the solved candidates, and (29) vs (6)."""
     fig, (left, right) = plt.subplots(1, 2, figsize=(10.0, 3.8))
     both = np.isfinite(ranking.rho_uncertain) & np.isfinite(ranking.rho_conventional)
-    bins = np.linspace(0.0, np.nanpercentile(ranking.rho_uncertain, 95) * 1.1 + 1e-9, 40)
+    finite = np.concatenate([ranking.rho_uncertain[np.isfinite(ranking.rho_uncertain)],
+                             ranking.rho_conventional[np.isfinite(ranking.rho_conventional)]])
+    low, high = (finite.min(), finite.max()) if finite.size else (0.1, 10.0)
+    bins = np.geomspace(max(low, 1e-3), max(high, 2 * low, 1e-2), 40)
     left.hist(ranking.rho_uncertain[np.isfinite(ranking.rho_uncertain)], bins=bins, alpha=0.7,
               label="rho* of (29), with uncertainty")
     left.hist(ranking.rho_conventional[np.isfinite(ranking.rho_conventional)], bins=bins,
               alpha=0.7, label="rho* of (6), conventional")
     left.axvline(1.0, color="k", lw=0.8)
-    left.set_xlabel("rho* (required / available joint torque)")
+    left.set_xscale("log")
+    left.set_xlabel("rho* (required / available joint torque), log scale")
     left.set_ylabel("candidates")
     left.legend(fontsize=8)
     right.scatter(ranking.rho_conventional[both], ranking.rho_uncertain[both], s=6)
+    right.set_xscale("log")
+    right.set_yscale("log")
+    right.axhline(1.0, color="k", lw=0.8)
     right.set_xlabel("rho* of (6)")
     right.set_ylabel("rho* of (29)")
     right.grid(alpha=0.3)
-    fig.suptitle("Candidate scores (stand-in hand)" , fontsize=9)
+    fig.suptitle("Candidate scores (stand-in hand); (6) also solves candidates that (29) "
+                 "finds friction-infeasible", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
