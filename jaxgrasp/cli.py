@@ -220,6 +220,16 @@ def _object_pose(args):
     return Pose(np.array(values[:3]), quat / np.linalg.norm(quat))
 
 
+def _solver(name: str):
+    """The LP solver named by --solver."""
+    from .lp import get_solver
+
+    try:
+        return get_solver(name)
+    except ValueError as e:
+        raise UsageError(f"--solver: {e}") from None
+
+
 def _usage_errors(command):
     """Run a command, turning UsageError into 'error: ...' and exit status 2."""
     def run(args):
@@ -268,16 +278,12 @@ def cmd_candidates(args) -> int:
     from collections import Counter
 
     from . import candidates
-    from .lp import get_solver
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
     if args.n < 1:
         raise UsageError("--n: expected a positive number of candidates")
-    try:
-        solver = get_solver(args.solver)
-    except ValueError as e:
-        raise UsageError(f"--solver: {e}") from None
+    solver = _solver(args.solver)
     start = time.perf_counter()
     result = candidates.generate(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver,
                                  object_pose=_object_pose(args))
@@ -301,15 +307,11 @@ def cmd_candidates(args) -> int:
 @_usage_errors
 def cmd_fig6(args) -> int:
     from . import fig6
-    from .lp import get_solver
 
     p_max = _floats(args.p_max, "--p-max")
     if any(p < 0 for p in p_max) or not args.cm_max > 0 or args.cm_points < 2:
         raise UsageError("--p-max values must be >= 0, --cm-max > 0 and --cm-points >= 2")
-    try:
-        solver = get_solver(args.solver)
-    except ValueError as e:
-        raise UsageError(f"--solver: {e}") from None
+    solver = _solver(args.solver)
     result = fig6.sweep(p_max_mm=p_max, cm_max_mm=args.cm_max, cm_points=args.cm_points,
                         solver=solver)
     tolerated = fig6.tolerated_p_max(2.0, "fpc", solver=solver)
@@ -325,17 +327,13 @@ def cmd_rank(args) -> int:
     from pathlib import Path
 
     from . import rank
-    from .lp import get_solver
     from .plot import ranking_png
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
     if args.n < 1 or args.top < 1:
         raise UsageError("--n and --top must be positive")
-    try:
-        solver = get_solver(args.solver)
-    except ValueError as e:
-        raise UsageError(f"--solver: {e}") from None
+    solver = _solver(args.solver)
     ranking = rank.rank(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver)
     found = rank.agreement(ranking, args.top)
     out = Path(args.out)
@@ -381,16 +379,12 @@ def cmd_capacity(args) -> int:
 
     from . import capacity
     from .case import CaseError, decode, parse_case
-    from .lp import get_solver
 
     chosen = [k for k in ("load", "cm_box", "force") if getattr(args, k)]
     if len(chosen) != 1:
         raise UsageError("give exactly one of --load, --cm-box and --force")
     kind = chosen[0]
-    try:
-        solver = get_solver(args.solver)
-    except ValueError as e:
-        raise UsageError(f"--solver: {e}") from None
+    solver = _solver(args.solver)
     if not os.path.exists(args.case):
         raise UsageError(f"{args.case}: no such file")
     bad = 0
@@ -443,6 +437,15 @@ def _grasp_options(p):
     p.add_argument("--facets", type=int, default=8)
 
 
+def _sampling_options(p, n: int, out_help: str):
+    """Options of the commands that sample candidates."""
+    _grasp_options(p)
+    p.add_argument("--n", type=int, default=n)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help=out_help)
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -462,19 +465,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pretty", action="store_true", help="indent the JSON")
     p.set_defaults(func=cmd_case)
     p = sub.add_parser("candidates", help="sample contact sets, IK, batched rho*")
-    _grasp_options(p)
-    p.add_argument("--n", type=int, default=4096)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="output .jsonl, one record per candidate")
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    _sampling_options(p, 4096, "output .jsonl, one record per candidate")
     p.set_defaults(func=cmd_candidates)
     p = sub.add_parser("rank", help="rank sampled candidates by rho* (29), max load, max CM")
-    _grasp_options(p)
-    p.add_argument("--n", type=int, default=1024)
-    p.add_argument("--seed", type=int, default=0)
+    _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png)")
     p.add_argument("--top", type=int, default=10)
-    p.add_argument("--out", required=True, help="output folder (rank.jsonl, rank_summary.json, rank.png)")
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.set_defaults(func=cmd_rank)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
