@@ -21,7 +21,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import contacts as contacts_lib
 from . import table2
 from .solve import solve
 from .types import Status

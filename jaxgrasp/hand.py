@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import dataclasses
 import io
 from importlib import resources
 from pathlib import Path
@@ -101,15 +100,6 @@ class Hand:
         if name not in self.finger_names:
             raise HandError("finger", f"unknown finger {name!r}; this hand has {list(self.finger_names)}")
         return self.finger_names.index(name)
-
-    def joint_vector(self, values: dict | None, default, field: str) -> np.ndarray:
-        """Per-joint array from `default` (nq,) with entries overridden by joint name."""
-        out = np.array(default, dtype=float)
-        for key, value in (values or {}).items():
-            if key not in self.joint_names:
-                raise HandError(f"{field}.{key}", f"unknown joint; joints are {list(self.joint_names)}")
-            out[self.joint_names.index(key)] = float(value)
-        return out
 
     @property
     def q_start(self) -> np.ndarray:
@@ -260,6 +250,16 @@ def _actuated_limits(model: mujoco.MjModel):
     return tau, stiffness
 
 
+def _by_joint_name(joint_names, values: dict | None, default, field: str) -> np.ndarray:
+    """Per-joint array from `default` (nq,) with entries overridden by joint name."""
+    out = np.array(default, dtype=float)
+    for key, value in (values or {}).items():
+        if key not in joint_names:
+            raise HandError(f"{field}.{key}", f"unknown joint; joints are {list(joint_names)}")
+        out[joint_names.index(key)] = float(value)
+    return out
+
+
 def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None) -> Hand:
     """Load a hand by registry name ("kanazawa_standin", "shadow") or MJCF path.
 
@@ -282,12 +282,8 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     joint_names = tuple(mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
                         for j in np.argsort(mj.jnt_qposadr))
     tau, kp = _actuated_limits(mj)
-    hand = Hand(model=None, tip_center=None, tip_radius=None, tau_max=None, stiffness=None,
-                q_lower=None, q_upper=None, finger_joints=None, tip_body=(), name=name,
-                finger_names=tuple(t[0] for t in tips), joint_names=joint_names,
-                fingerprint=_remember(mj))
-    tau = hand.joint_vector(tau_max, tau, "tau_max")
-    kp = hand.joint_vector(stiffness, kp, "stiffness")
+    tau = _by_joint_name(joint_names, tau_max, tau, "tau_max")
+    kp = _by_joint_name(joint_names, stiffness, kp, "stiffness")
     bad = [joint_names[k] for k in range(mj.nq) if not (np.isfinite(tau[k]) and tau[k] > 0)]
     if bad:
         raise HandError("tau_max", f"joints {bad} have no actuator force range; give tau_max "
@@ -295,13 +291,13 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     limited = mj.jnt_limited.astype(bool)
     lower = np.where(limited, mj.jnt_range[:, 0], -np.inf)
     upper = np.where(limited, mj.jnt_range[:, 1], np.inf)
-    mx = mjx.put_model(mj)
-    return hand.replace(
-        model=mx, tip_center=jnp.asarray(np.stack([t[2] for t in tips])),
+    return Hand(
+        model=mjx.put_model(mj), tip_center=jnp.asarray(np.stack([t[2] for t in tips])),
         tip_radius=jnp.asarray([t[3] for t in tips]), tau_max=jnp.asarray(tau),
         stiffness=jnp.asarray(kp), q_lower=jnp.asarray(lower), q_upper=jnp.asarray(upper),
         finger_joints=jnp.asarray(np.stack([_chain_joints(mj, t[1]) for t in tips])),
-        tip_body=tuple(t[1] for t in tips))
+        tip_body=tuple(t[1] for t in tips), name=name, finger_names=tuple(t[0] for t in tips),
+        joint_names=joint_names, fingerprint=_remember(mj))
 
 
 # -------------------------------------------------------------- kinematics

@@ -94,7 +94,8 @@ def records(ranking: Ranking, hand) -> list[dict]:
         return None if np.isnan(a[i]) else float(a[i])
 
     base = ranking.result.records(hand)
-    rest = [i for i in range(len(base)) if i not in set(ranking.order.tolist())]
+    ranked = set(ranking.order.tolist())
+    rest = [i for i in range(len(base)) if i not in ranked]
     out = []
     for position, i in enumerate(list(ranking.order) + rest):
         record = dict(base[i])
