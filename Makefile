@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp table2
-	$(VENV)/bin/jaxgrasp fig6 --out experiments/results
+	$(VENV)/bin/jaxgrasp fig6 --config configs/fig6.toml --restart
 
 # The 500-LP solver-accuracy tests compile many programs; each runs in a
 # process of its own (see tests/conftest.py).

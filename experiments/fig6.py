@@ -1,9 +1,10 @@
-"""The paper's Fig. 6 on the stand-in hand: `jaxgrasp fig6` with its defaults.
+"""The paper's Fig. 6 on the stand-in hand: `jaxgrasp fig6 --config configs/fig6.toml`.
 
-    python experiments/fig6.py [--p-max 0,1,2,3] [--cm-max 20] [--cm-points 201]
+    python experiments/fig6.py [--p-max 0,1,2,3] [--cm-max 20] [--cm-points 201] [--restart]
 
-Writes experiments/results/fig6.csv, fig6.json and fig6.png and prints the
-paper's claims beside ours (jaxgrasp/fig6.py explains the method).
+Writes experiments/results/fig6/fig6.csv, fig6.json, fig6.png and config.toml
+and prints the paper's claims beside ours (jaxgrasp/fig6.py explains the
+method). Options given here override the config file; a rerun resumes.
 """
 
 import sys
@@ -12,5 +13,6 @@ from pathlib import Path
 from jaxgrasp.cli import main
 
 if __name__ == "__main__":
-    out = str(Path(__file__).resolve().parent / "results")
-    sys.exit(main(["fig6", "--out", out, *sys.argv[1:]]))
+    root = Path(__file__).resolve().parent.parent
+    sys.exit(main(["fig6", "--config", str(root / "configs" / "fig6.toml"),
+                   "--out", str(root / "experiments" / "results" / "fig6"), *sys.argv[1:]]))

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.spatial
 
 from . import contacts as contacts_lib
+from . import devices
 from . import hand as hand_lib
 from . import ik, objects
 from .solve import GraspSolution, solve
@@ -68,15 +69,17 @@ class CandidateResult:
     solution: GraspSolution
     seconds: dict  # wall time per stage: sample, ik_contacts, lp (including compilation)
     problem: object = None  # the batched GraspProblem (n leading), for further analysis
+    indices: np.ndarray | None = None  # (n,) candidate numbers in their plan (default 0..n-1)
 
     def records(self, hand: hand_lib.Hand):
         """JSON-ready record per candidate."""
         rho = np.asarray(self.solution.rho)
+        numbers = np.arange(rho.shape[0]) if self.indices is None else self.indices
         out = []
         for i, status in enumerate(self.solution.statuses):
             solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
             out.append({
-                "index": i, "status": status.label, "message": status.message,
+                "index": int(numbers[i]), "status": status.label, "message": status.message,
                 "rho": float(rho[i]) if solved else None,
                 "fingers": [hand.finger_names[f] for f in self.fingers],
                 "points": self.points[i].tolist(), "normals": self.normals[i].tolist(),
@@ -206,19 +209,29 @@ def ik_and_contacts(hand, obj, points, normals, starts, object_pose, fingers, mo
     return jax.vmap(one)(points, normals, starts)
 
 
-def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings: dict, *,
-             seed: int = 0, pool: int = 2048, solver=None, ik_iterations: int = 60,
-             object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidateResult:
-    """Sample n contact sets for `fingers`, solve IK and LP (29)/(6) for each.
+@dataclasses.dataclass(frozen=True)
+class CandidatePlan:
+    """The sampled part of n candidates, deterministic in the seed: contact sets
+    (object frame) and each candidate's IK start. `evaluate` takes any slice of
+    it, so a run cut into chunks gives the candidates of one uninterrupted run."""
 
-    problem_settings: keyword arguments of `contacts.grasp_problem` (model,
-    formulation, REWS, friction, P_max...). object_pose: the object frame's
-    pose in the hand's MJCF frame (default identity: the hand MJCF is
-    expressed in the object frame, as the stand-in is).
-    """
+    fingers: tuple
+    points: np.ndarray  # (n, nc, 3)
+    normals: np.ndarray  # (n, nc, 3) outward
+    sampled: np.ndarray  # (n,) a non-overlapping set was found
+    starts: np.ndarray  # (n, nq)
+    object_pose: contacts_lib.Pose
+    seconds: float
+
+    def __len__(self):
+        return self.points.shape[0]
+
+
+def plan(hand: hand_lib.Hand, obj, fingers: tuple, n: int, *, seed: int = 0, pool: int = 2048,
+         object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidatePlan:
+    """Steps 1-2 of the module docstring and the IK starts of step 3."""
     fingers = tuple(int(f) for f in fingers)
     clock = time.perf_counter()
-    seconds = {}
     key_pool, key_sets = jax.random.split(jax.random.PRNGKey(seed))
     to_object = contacts_lib.hand_to_object(contacts_lib.IDENTITY, object_pose)
     workspace = workspace_samples(hand, *to_object, seed=seed)
@@ -227,11 +240,29 @@ def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings:
     idx = jnp.asarray(fingers)
     starts = ik_start(hand, workspace, fingers,
                       sets.points + hand.tip_radius[idx][None, :, None] * sets.normals)
-    seconds["sample"], clock = time.perf_counter() - clock, time.perf_counter()
-    ik_result, contacts = ik_and_contacts(hand, obj, sets.points, sets.normals, starts,
-                                          object_pose, fingers,
-                                          problem_settings.get("model", "fpc"), ik_iterations)
-    reachable = np.asarray(ik_result.converged & sets.sampled)
+    return CandidatePlan(fingers=fingers, points=np.asarray(sets.points),
+                         normals=np.asarray(sets.normals), sampled=np.asarray(sets.sampled),
+                         starts=np.asarray(starts), object_pose=object_pose,
+                         seconds=time.perf_counter() - clock)
+
+
+def evaluate(hand: hand_lib.Hand, obj, candidate_plan: CandidatePlan, problem_settings: dict, *,
+             indices=None, solver=None, ik_iterations: int = 60) -> CandidateResult:
+    """Steps 3-4 for the candidates `indices` of the plan (default all): IK
+    (batch sharded over the local devices), contacts, one batched `solve`."""
+    indices = np.arange(len(candidate_plan)) if indices is None else np.asarray(indices, int)
+    fingers = candidate_plan.fingers
+    seconds = {"sample": candidate_plan.seconds}
+    clock = time.perf_counter()
+    mesh = devices.batch_mesh()
+    batched, n = devices.pad_batch(
+        tuple(jnp.asarray(a[indices]) for a in (candidate_plan.points, candidate_plan.normals,
+                                                candidate_plan.starts)), devices.multiple(mesh))
+    shared = devices.replicate((hand, obj, candidate_plan.object_pose), mesh)
+    ik_result, contacts = devices.unpad(ik_and_contacts(
+        shared[0], shared[1], *devices.shard(batched, mesh), shared[2], fingers,
+        problem_settings.get("model", "fpc"), ik_iterations), n)
+    reachable = np.asarray(ik_result.converged) & candidate_plan.sampled[indices]
     seconds["ik_contacts"], clock = time.perf_counter() - clock, time.perf_counter()
     problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
     solution = solve(problem, solver=solver)
@@ -245,8 +276,24 @@ def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings:
 
     solution = dataclasses.replace(
         solution, status=status, readout=jax.tree_util.tree_map(hide_unreachable, solution.readout))
-    return CandidateResult(fingers=fingers, points=np.asarray(sets.points),
-                           normals=np.asarray(sets.normals), q=np.asarray(ik_result.q),
+    return CandidateResult(fingers=fingers, points=candidate_plan.points[indices],
+                           normals=candidate_plan.normals[indices], q=np.asarray(ik_result.q),
                            ik_error=np.asarray(ik_result.error)[:, np.asarray(fingers)],
                            reachable=reachable, solution=solution, seconds=seconds,
-                           problem=problem)
+                           problem=problem, indices=indices)
+
+
+def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings: dict, *,
+             seed: int = 0, pool: int = 2048, solver=None, ik_iterations: int = 60,
+             object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidateResult:
+    """Sample n contact sets for `fingers`, solve IK and LP (29)/(6) for each
+    (`plan` then `evaluate`, in memory).
+
+    problem_settings: keyword arguments of `contacts.grasp_problem` (model,
+    formulation, REWS, friction, P_max...). object_pose: the object frame's
+    pose in the hand's MJCF frame (default identity: the hand MJCF is
+    expressed in the object frame, as the stand-in is).
+    """
+    sampled = plan(hand, obj, fingers, n, seed=seed, pool=pool, object_pose=object_pose)
+    return evaluate(hand, obj, sampled, problem_settings, solver=solver,
+                    ik_iterations=ik_iterations)

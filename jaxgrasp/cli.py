@@ -5,7 +5,7 @@
   jaxgrasp table2 [--json]                 the paper's Table II beside ours (stand-in hand)
   jaxgrasp case --hand H --object O (--q Q | --keyframe K) [--fingers F,..] > case.json
                                            the grasp case of a hand posture on an object
-  jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out FILE.jsonl
+  jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out DIR
                                            sample N contact sets, IK, rho* for each
   jaxgrasp rank --hand H --object O --n N [--top K] --out DIR
                                            rank candidates by rho* (29), max load, max CM deviation
@@ -13,6 +13,11 @@
                                            the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
                                            the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
+
+fig6, candidates and rank are resumable sweeps: --config FILE (TOML or YAML)
+gives their options, --chunk-size the work per chunk, --quiet silences the
+progress bar, and rerunning the command after an interruption resumes it
+(--restart discards the previous run instead).
 
 Exit status: 0 when every case was read and solved (whatever its grasp status),
 1 when some case had bad input (each gets its own error line or record),
@@ -168,11 +173,11 @@ def _hand_object_fingers(args):
     try:
         hand = hand_lib.load_hand(args.hand)
     except hand_lib.HandError as e:
-        raise UsageError(f"--hand: {e}") from None
+        raise UsageError(f"{_opt(args, 'hand')}: {e}") from None
     try:
         obj = objects.parse_object_spec(args.object)
     except objects.ObjectError as e:
-        raise UsageError(f"--object: {e}") from None
+        raise UsageError(f"{_opt(args, 'object')}: {e}") from None
     try:
         if args.fingers:
             fingers = tuple(hand.finger_index(f.strip()) for f in args.fingers.split(","))
@@ -181,9 +186,9 @@ def _hand_object_fingers(args):
         else:
             fingers = tuple(range(hand.num_fingers))
     except hand_lib.HandError as e:
-        raise UsageError(f"--fingers: {e}") from None
+        raise UsageError(f"{_opt(args, 'fingers')}: {e}") from None
     if len(set(fingers)) != len(fingers):
-        raise UsageError(f"--fingers: each finger once, got {args.fingers!r}")
+        raise UsageError(f"{_opt(args, 'fingers')}: each finger once, got {args.fingers!r}")
     return hand, obj, fingers
 
 
@@ -191,14 +196,17 @@ def _problem_settings(args) -> dict:
     """Keyword arguments of contacts.grasp_problem from the grasp options."""
     for option in ("load", "mu_s", "p_max_object", "p_max_finger"):
         if not getattr(args, option) > 0:
-            raise UsageError(f"--{option.replace('_', '-')}: expected a positive number")
-    if args.mu_m < 0 or args.facets < 3:
-        raise UsageError("--mu-m must be >= 0 and --facets >= 3")
-    gravity = _floats(args.gravity, "--gravity", 3)
+            raise UsageError(f"{_opt(args, option)}: expected a positive number")
+    if args.mu_m < 0:
+        raise UsageError(f"{_opt(args, 'mu_m')}: expected a number >= 0")
+    if args.facets < 3:
+        raise UsageError(f"{_opt(args, 'facets')}: expected an integer >= 3")
+    gravity = _floats(args.gravity, _opt(args, "gravity"), 3)
     if not any(gravity):
-        raise UsageError("--gravity: expected a nonzero direction")
+        raise UsageError(f"{_opt(args, 'gravity')}: expected a nonzero direction")
     return dict(model=args.model, formulation=args.formulation, load=args.load,
-                gravity=tuple(gravity), cm_deviation=tuple(_floats(args.cm_box, "--cm-box", 3)),
+                gravity=tuple(gravity),
+                cm_deviation=tuple(_floats(args.cm_box, _opt(args, "cm_box"), 3)),
                 mu_s=args.mu_s, mu_m=args.mu_m, p_max_object=args.p_max_object,
                 p_max_finger=args.p_max_finger, facets=args.facets)
 
@@ -211,23 +219,31 @@ def _object_pose(args):
 
     if args.object_pose is None:
         return IDENTITY
-    values = _floats(args.object_pose, "--object-pose")
+    where = _opt(args, "object_pose")
+    values = _floats(args.object_pose, where)
     if len(values) not in (3, 7):
-        raise UsageError("--object-pose: expected x,y,z or x,y,z,qw,qx,qy,qz")
+        raise UsageError(f"{where}: expected x,y,z or x,y,z,qw,qx,qy,qz")
     quat = np.array(values[3:] if len(values) == 7 else [1.0, 0.0, 0.0, 0.0])
     if not np.linalg.norm(quat) > 0:
-        raise UsageError("--object-pose: the quaternion must be nonzero")
+        raise UsageError(f"{where}: the quaternion must be nonzero")
     return Pose(np.array(values[:3]), quat / np.linalg.norm(quat))
 
 
-def _solver(name: str):
+def _solver(name: str, where: str = "--solver"):
     """The LP solver named by --solver."""
     from .lp import get_solver
 
     try:
         return get_solver(name)
     except ValueError as e:
-        raise UsageError(f"--solver: {e}") from None
+        raise UsageError(f"{where}: {e}") from None
+
+
+def _opt(args, dest: str) -> str:
+    """The option's name in messages: its flag, or the config file and field it came from."""
+    from .config import label
+
+    return label(args, dest)
 
 
 def _usage_errors(command):
@@ -272,31 +288,66 @@ def cmd_case(args) -> int:
     return 0
 
 
+def _positive(args, *dests):
+    for dest in dests:
+        if not getattr(args, dest) >= 1:
+            raise UsageError(f"{_opt(args, dest)}: expected a positive integer")
+
+
+def _sweep(args, items, work, label: str, results_name: str):
+    """Run `work` over `items` resumably in args.out (sweep.run); saves config.toml."""
+    from pathlib import Path
+
+    from . import config as config_lib
+    from . import sweep
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = config_lib.resolved(args.parser, args, args.command)
+    if args.restart:
+        sweep.discard(out, (results_name,))
+    try:
+        run = sweep.run(resolved, items, work, out, args.chunk_size, quiet=args.quiet,
+                        label=label, results_name=results_name)
+    except sweep.SweepError as e:
+        raise UsageError(f"{_opt(args, 'out')}: {e}") from None
+    (out / "config.toml").write_text(config_lib.dumps_toml(resolved))
+    resumed = run.num_chunks - run.computed_now
+    if resumed and run.computed_now < run.num_chunks:
+        print(f"resumed {out}: {resumed} of {run.num_chunks} chunks were already done",
+              file=sys.stderr)
+    if not run.complete:
+        print(f"{run.done} of {run.num_chunks} chunks done in {out}; the process that finishes "
+              "the last one writes the results", file=sys.stderr)
+    return run
+
+
 @_usage_errors
 def cmd_candidates(args) -> int:
-    import time
     from collections import Counter
 
     from . import candidates
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
-    if args.n < 1:
-        raise UsageError("--n: expected a positive number of candidates")
-    solver = _solver(args.solver)
-    start = time.perf_counter()
-    result = candidates.generate(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver,
-                                 object_pose=_object_pose(args))
-    elapsed = time.perf_counter() - start
-    records = result.records(hand)
-    with open(args.out, "w") as f:
-        for record in records:
-            f.write(json.dumps(record) + "\n")
-    counts = Counter(r["status"] for r in records)
-    solved = sorted((r["rho"], r["index"]) for r in records if r["rho"] is not None)
+    _positive(args, "n", "chunk_size")
+    solver = _solver(args.solver, _opt(args, "solver"))
+    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
+                              object_pose=_object_pose(args))
+
+    def work(indices):
+        return candidates.evaluate(hand, obj, sampled, settings, indices=indices,
+                                   solver=solver).records(hand)
+
+    run = _sweep(args, list(range(args.n)), work, "candidates", "candidates.jsonl")
+    if not run.complete:
+        return 0
+    counts = Counter(r["status"] for r in run.rows)
+    solved = sorted((r["rho"], r["index"]) for r in run.rows if r["rho"] is not None)
     print(f"{args.n} candidates for {hand.name} fingers "
-          f"{[hand.finger_names[f] for f in fingers]} on {args.object} in {elapsed:.1f} s "
-          f"(solver {args.solver}); wrote {args.out}")
+          f"{[hand.finger_names[f] for f in fingers]} on {args.object}: sampling "
+          f"{sampled.seconds:.1f} s, IK + LPs {sum(run.seconds):.1f} s over {run.num_chunks} "
+          f"chunks (solver {args.solver}); wrote {run.path}")
     for status, count in sorted(counts.items()):
         print(f"  {status:20s} {count}")
     if solved:
@@ -308,12 +359,21 @@ def cmd_candidates(args) -> int:
 def cmd_fig6(args) -> int:
     from . import fig6
 
-    p_max = _floats(args.p_max, "--p-max")
-    if any(p < 0 for p in p_max) or not args.cm_max > 0 or args.cm_points < 2:
-        raise UsageError("--p-max values must be >= 0, --cm-max > 0 and --cm-points >= 2")
-    solver = _solver(args.solver)
-    result = fig6.sweep(p_max_mm=p_max, cm_max_mm=args.cm_max, cm_points=args.cm_points,
-                        solver=solver)
+    p_max = _floats(args.p_max, _opt(args, "p_max"))
+    if any(p < 0 for p in p_max):
+        raise UsageError(f"{_opt(args, 'p_max')}: expected values >= 0 [mm]")
+    if not args.cm_max > 0:
+        raise UsageError(f"{_opt(args, 'cm_max')}: expected a positive number [mm]")
+    if args.cm_points < 2:
+        raise UsageError(f"{_opt(args, 'cm_points')}: expected an integer >= 2")
+    _positive(args, "chunk_size")
+    solver = _solver(args.solver, _opt(args, "solver"))
+    items = fig6.points(fig6.MODELS, p_max, args.cm_max, args.cm_points)
+    run = _sweep(args, items, lambda chunk: fig6.solve_points(chunk, solver), "LPs",
+                 "points.jsonl")
+    if not run.complete:
+        return 0
+    result = fig6.from_rows(run.rows, {"solve (all chunks)": sum(run.seconds)})
     tolerated = fig6.tolerated_p_max(2.0, "fpc", solver=solver)
     found = fig6.claims(result, tolerated)
     paths = fig6.write(result, found, args.out, tolerated)
@@ -326,43 +386,55 @@ def cmd_fig6(args) -> int:
 def cmd_rank(args) -> int:
     from pathlib import Path
 
-    from . import rank
+    from . import candidates, rank
     from .plot import ranking_png
+    from .sweep import atomic_write
 
     hand, obj, fingers = _hand_object_fingers(args)
-    settings = _problem_settings(args)
-    if args.n < 1 or args.top < 1:
-        raise UsageError("--n and --top must be positive")
-    solver = _solver(args.solver)
-    ranking = rank.rank(hand, obj, fingers, args.n, settings, seed=args.seed, solver=solver)
+    settings = {**_problem_settings(args), "formulation": "uncertain"}
+    _positive(args, "n", "top", "chunk_size")
+    solver = _solver(args.solver, _opt(args, "solver"))
+    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
+                              object_pose=_object_pose(args))
+
+    def work(indices):
+        result = candidates.evaluate(hand, obj, sampled, settings, indices=indices, solver=solver)
+        return rank.score(result, hand, settings, solver)
+
+    run = _sweep(args, list(range(args.n)), work, "candidates", "scores.jsonl")
+    if not run.complete:
+        return 0
+    ranking = rank.from_records(run.rows)
     found = rank.agreement(ranking, args.top)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    records = rank.records(ranking, hand)
-    with open(out / "rank.jsonl", "w") as f:
-        for record in records:
-            f.write(json.dumps(record) + "\n")
-    (out / "rank_summary.json").write_text(json.dumps(found, indent=1) + "\n")
+    records = rank.records(ranking, run.rows)
+    atomic_write(out / "rank.jsonl", "".join(json.dumps(r) + "\n" for r in records))
+    atomic_write(out / "rank_summary.json", json.dumps(
+        {**found, "seconds": {"sample": sampled.seconds, "score (all chunks)": sum(run.seconds)}},
+        indent=1) + "\n")
     ranking_png(ranking, out / "rank.png")
     print(f"{args.n} candidates, {len(ranking.order)} solved; top {args.top} by rho* of (29):")
     print(f"{'rank':>4} {'cand':>5} {'rho(29)':>8} {'rho(6)':>8} {'load N':>7} {'CM mm':>6}  "
           "contact points [mm]")
+
+    def fmt(v, spec):
+        return "n/a" if v is None else format(v, spec)
+
     for r in records[:args.top]:
         if r["rank"] is None:
             break
-        def fmt(v, spec):
-            return "n/a" if v is None else format(v, spec)
         points = " ".join("(" + ",".join(f"{1e3 * v:.0f}" for v in p) + ")" for p in r["points"])
         print(f"{r['rank']:>4} {r['index']:>5} {fmt(r['rho_uncertain'], '8.4f')} "
               f"{fmt(r['rho_conventional'], '8.4f')} {fmt(r['max_load_N'], '7.3f')} "
               f"{fmt(r['max_cm_mm'], '6.2f')}  {points}")
     spearman = "n/a" if found["spearman"] is None else f"{found['spearman']:.3f}"
+    best_rank = found["conventional_best_rank_by_29"]
     print(f"Spearman rank correlation of (29) and (6) over {found['solved_by_both']} candidates: "
           f"{spearman}; {len(found['swapped_pairs_in_top'])} pairs of the top {args.top} swap "
           f"order under (6); the best by (6) (candidate {found['conventional_best']}) ranks "
-          f"{'n/a' if found['conventional_best_rank_by_29'] is None else found['conventional_best_rank_by_29'] + 1} "
-          "by (29)")
-    print(f"wrote {out / 'rank.jsonl'}, {out / 'rank_summary.json'}, {out / 'rank.png'}")
+          f"{'n/a' if best_rank is None else best_rank + 1} by (29)")
+    print(f"wrote {out / 'rank.jsonl'}, {out / 'rank_summary.json'}, {out / 'rank.png'} "
+          f"(sampling {sampled.seconds:.1f} s, scoring {sum(run.seconds):.1f} s)")
     return 0
 
 
@@ -437,13 +509,26 @@ def _grasp_options(p):
     p.add_argument("--facets", type=int, default=8)
 
 
+def _run_options(p, chunk_size: int, out: str | None, out_help: str):
+    """Options of the resumable sweep commands (fig6, candidates, rank)."""
+    p.add_argument("--config", help="a TOML or YAML file of this command's options "
+                   "(configs/fig6.toml; options given here override it)")
+    p.add_argument("--out", default=out, help=out_help + ("" if out else " (required)"))
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.add_argument("--chunk-size", type=int, default=chunk_size,
+                   help=f"work items per resumable chunk (default {chunk_size})")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (there is none either when stderr is not a terminal)")
+    p.add_argument("--restart", action="store_true",
+                   help="discard a previous run in --out instead of resuming it")
+
+
 def _sampling_options(p, n: int, out_help: str):
     """Options of the commands that sample candidates."""
     _grasp_options(p)
     p.add_argument("--n", type=int, default=n)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help=out_help)
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    _run_options(p, 512, None, out_help)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -464,13 +549,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
     p.add_argument("--pretty", action="store_true", help="indent the JSON")
     p.set_defaults(func=cmd_case)
-    p = sub.add_parser("candidates", help="sample contact sets, IK, batched rho*")
-    _sampling_options(p, 4096, "output .jsonl, one record per candidate")
-    p.set_defaults(func=cmd_candidates)
-    p = sub.add_parser("rank", help="rank sampled candidates by rho* (29), max load, max CM")
-    _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png)")
+    p = sub.add_parser("candidates", help="sample contact sets, IK, batched rho*",
+                       allow_abbrev=False)
+    _sampling_options(p, 4096, "output folder (candidates.jsonl, one record per candidate; "
+                      "config.toml; the run's manifest and chunks)")
+    p.set_defaults(func=cmd_candidates, parser=p)
+    p = sub.add_parser("rank", help="rank sampled candidates by rho* (29), max load, max CM",
+                       allow_abbrev=False)
+    _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png, "
+                      "config.toml; the run's manifest and chunks)")
     p.add_argument("--top", type=int, default=10)
-    p.set_defaults(func=cmd_rank)
+    p.set_defaults(func=cmd_rank, parser=p)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
     p.add_argument("--load", action="store_true", help="scale the whole REWS (largest load)")
@@ -479,18 +568,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.set_defaults(func=cmd_capacity)
-    p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in")
-    p.add_argument("--out", default="experiments/results", help="output folder (fig6.csv/json/png)")
+    p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in",
+                       allow_abbrev=False)
     p.add_argument("--p-max", default="0,1,2,3", help="P_max values [mm] (default 0,1,2,3)")
     p.add_argument("--cm-max", type=float, default=20.0, help="largest CM deviation [mm]")
     p.add_argument("--cm-points", type=int, default=201, help="CM-deviation points per curve")
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
-    p.set_defaults(func=cmd_fig6)
+    _run_options(p, 4096, "experiments/results/fig6",
+                 "output folder (fig6.csv/json/png, config.toml; the run's manifest and chunks)")
+    p.set_defaults(func=cmd_fig6, parser=p)
     return parser
 
 
 def main(argv=None) -> int:
+    from . import config
+
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    if hasattr(args, "parser"):
+        try:
+            config.apply(args.parser, args, argv, args.command)
+        except config.ConfigError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if args.out is None:
+            print("error: --out: expected an output folder (the option, or `out` in --config)",
+                  file=sys.stderr)
+            return 2
     _enable_x64()
     return args.func(args)
 

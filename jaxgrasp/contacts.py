@@ -109,13 +109,18 @@ def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
                   formulation="uncertain", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
                   cm_deviation=(0.0, 0.0, 0.0), mu_s: float = 0.3, mu_m: float = 0.1,
                   p_max_object: float = 0.003, p_max_finger: float = 0.003, facets: int = 8,
-                  nmu_friction="equivalent", batch: int | None = None) -> GraspProblem:
+                  nmu_friction="equivalent", batch: int | None = None,
+                  with_stiffness: bool | None = None) -> GraspProblem:
     """The core's GraspProblem for contacts from a posture (batch: leading size
     of `contacts`, None for one grasp). The REWS is the load along `gravity`
     with a CM box of half-widths `cm_deviation` [m]; tau_max and the joint
     stiffness K come from the hand; mu_m is used by the soft-finger model only.
-    Defaults are the paper's Table II setting."""
+    Defaults are the paper's Table II setting. with_stiffness: attach K (for the
+    posture offset (30)); default: when every joint of the hand has K > 0 (a
+    concrete check: pass it explicitly when `hand` is traced)."""
     model = ContactModel(model)
+    if with_stiffness is None:
+        with_stiffness = bool(np.all(np.asarray(hand.stiffness) > 0))
     with jax.ensure_compile_time_eval():
         vertices = jnp.asarray(rews.unique_vertices(rews.load_vertices(load, gravity, cm_deviation)))
 
@@ -127,5 +132,5 @@ def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
         contacts=contacts, rews=tile(vertices), tau_max=tile(hand.tau_max),
         mu_s=tile(float(mu_s)), mu_m=tile(float(mu_m) if model is ContactModel.SOFT else 0.0),
         p_max_object=tile(float(p_max_object)), p_max_finger=tile(float(p_max_finger)),
-        stiffness=tile(hand.stiffness) if np.all(np.asarray(hand.stiffness) > 0) else None,
+        stiffness=tile(hand.stiffness) if with_stiffness else None,
         model=model, formulation=formulation, facets=facets, nmu_friction=nmu_friction)

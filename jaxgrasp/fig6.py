@@ -16,6 +16,7 @@ the paper's hand geometry is unpublished), P°max = P^Fmax = P_max.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +37,7 @@ class Fig6:
     """A sweep: for each model, P_max and CM deviation, rho*(1 N), W_max and a status.
 
     p_max_mm (np,), cm_mm (nd,); rho, load (nm, np, nd) with NaN where unsolved;
-    status (nm, np, nd) Status values."""
+    status (nm, np, nd) Status values; seconds: wall time (per model, or per chunk)."""
 
     models: tuple
     p_max_mm: np.ndarray
@@ -47,26 +48,37 @@ class Fig6:
     seconds: dict
 
     def records(self):
-        """One JSON-ready row per point."""
+        """One JSON-ready row per point, model-major then P_max then CM (`points` order)."""
         rows = []
         for m, model in enumerate(self.models):
             for p, p_max in enumerate(self.p_max_mm):
                 for d, cm in enumerate(self.cm_mm):
-                    status = Status(int(self.status[m, p, d]))
-                    rho, load = self.rho[m, p, d], self.load[m, p, d]
-                    rows.append({"model": model, "p_max_mm": float(p_max), "cm_mm": float(cm),
-                                 "status": status.label,
-                                 "rho_1N": None if np.isnan(rho) else float(rho),
-                                 "max_load_N": None if np.isnan(load) else float(load)})
+                    rows.append(_row({"model": model, "p_max_mm": float(p_max), "cm_mm": float(cm)},
+                                     self.rho[m, p, d], int(self.status[m, p, d])))
         return rows
 
 
-def problems(model: str, p_max_m: np.ndarray, cm_m: np.ndarray, hand=None):
-    """Batched Table II problems (1 N) over a grid of P_max and CM deviation [m]."""
+def _row(point: dict, rho: float, status: int) -> dict:
+    status = Status(status)
+    solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
+    load = 1.0 / rho if solved else (0.0 if status == Status.FRICTION_INFEASIBLE else None)
+    return {**point, "status": status.label, "rho_1N": float(rho) if solved else None,
+            "max_load_N": None if load is None else float(load)}
+
+
+def points(models=MODELS, p_max_mm=P_MAX_MM, cm_max_mm: float = CM_MAX_MM,
+           cm_points: int = CM_POINTS) -> list[dict]:
+    """The sweep's work items: {model, p_max_mm, cm_mm}, model-major, then P_max, then CM."""
+    cm_mm = np.linspace(0.0, cm_max_mm, cm_points)
+    return [{"model": model, "p_max_mm": float(p), "cm_mm": float(c)}
+            for model in models for p in p_max_mm for c in cm_mm]
+
+
+def problems(model: str, p_max_m, cm_m, hand=None):
+    """Batched Table II problems (1 N), one per (P_max [m], CM deviation [m]) pair."""
     hand = table2.standin_hand() if hand is None else hand
     base = table2.table2_problem(model, "uncertain", hand=hand)
-    p_grid, cm_grid = np.meshgrid(p_max_m, cm_m, indexing="ij")
-    p_flat, cm_flat = p_grid.ravel(), cm_grid.ravel()
+    p_flat, cm_flat = np.ravel(p_max_m), np.ravel(cm_m)
     batch = p_flat.size
     rews = jnp.asarray(np.stack([rews_vertices(1.0, c) for c in cm_flat]))
 
@@ -74,7 +86,7 @@ def problems(model: str, p_max_m: np.ndarray, cm_m: np.ndarray, hand=None):
         return jnp.broadcast_to(jnp.asarray(a), (batch,) + jnp.shape(a))
 
     return dataclasses.replace(
-        jax.tree_util.tree_map(tile, base), rews=jnp.asarray(rews),
+        jax.tree_util.tree_map(tile, base), rews=rews,
         p_max_object=jnp.asarray(p_flat), p_max_finger=jnp.asarray(p_flat))
 
 
@@ -85,28 +97,48 @@ def rews_vertices(load: float, cm: float) -> np.ndarray:
     return load * np.array([[0.0] * 6] + corners)
 
 
+def solve_points(items: list[dict], solver=None, hand=None, seconds: dict | None = None
+                 ) -> list[dict]:
+    """One row per item ({model, p_max_mm, cm_mm}), in order: one batched `solve`
+    per contact model among the items (the two models' LPs differ in shape).
+    Adds each model's wall time to `seconds` when given."""
+    rows = [None] * len(items)
+    for model in dict.fromkeys(item["model"] for item in items):
+        start = time.perf_counter()
+        idx = [i for i, item in enumerate(items) if item["model"] == model]
+        p = np.array([items[i]["p_max_mm"] for i in idx]) * 1e-3
+        cm = np.array([items[i]["cm_mm"] for i in idx]) * 1e-3
+        solution = solve(problems(model, p, cm, hand), solver=solver)
+        rho, status = np.asarray(solution.rho), np.asarray(solution.status)
+        for k, i in enumerate(idx):
+            rows[i] = _row(items[i], rho[k], int(status[k]))
+        if seconds is not None:
+            seconds[model] = seconds.get(model, 0.0) + time.perf_counter() - start
+    return rows
+
+
+def from_rows(rows: list[dict], seconds: dict) -> Fig6:
+    """The Fig6 arrays of a complete sweep's rows (in `points` order)."""
+    models = tuple(dict.fromkeys(r["model"] for r in rows))
+    p_max_mm = np.array(list(dict.fromkeys(r["p_max_mm"] for r in rows)))
+    cm_mm = np.array(list(dict.fromkeys(r["cm_mm"] for r in rows)))
+    shape = (len(models), p_max_mm.size, cm_mm.size)
+    if len(rows) != np.prod(shape):
+        raise ValueError(f"expected {np.prod(shape)} rows for a full grid, got {len(rows)}")
+    rho = np.array([np.nan if r["rho_1N"] is None else r["rho_1N"] for r in rows]).reshape(shape)
+    load = np.array([np.nan if r["max_load_N"] is None else r["max_load_N"] for r in rows])
+    status = np.array([Status.from_label(r["status"]) for r in rows]).reshape(shape)
+    return Fig6(models=models, p_max_mm=p_max_mm, cm_mm=cm_mm, rho=rho,
+                load=load.reshape(shape), status=status, seconds=seconds)
+
+
 def sweep(models=MODELS, p_max_mm=P_MAX_MM, cm_max_mm: float = CM_MAX_MM,
           cm_points: int = CM_POINTS, solver=None, hand=None) -> Fig6:
-    """Solve every point; one batched `solve` per contact model (the two models'
-    LPs have different shapes)."""
-    import time
-
-    p_max_mm = np.asarray(p_max_mm, float)
-    cm_mm = np.linspace(0.0, cm_max_mm, cm_points)
-    rho = np.full((len(models), p_max_mm.size, cm_mm.size), np.nan)
-    status = np.zeros(rho.shape, int)
+    """Solve every point in memory (one batched `solve` per contact model); the
+    CLI runs the same `solve_points` in resumable chunks (sweep.run)."""
     seconds = {}
-    for m, model in enumerate(models):
-        start = time.perf_counter()
-        batch = problems(model, p_max_mm * 1e-3, cm_mm * 1e-3, hand)
-        solution = solve(batch, solver=solver)
-        seconds[model] = time.perf_counter() - start
-        rho[m] = np.asarray(solution.rho).reshape(rho.shape[1:])
-        status[m] = np.asarray(solution.status).reshape(rho.shape[1:])
-    load = np.where(np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP]), 1.0 / rho, np.nan)
-    load = np.where(status == Status.FRICTION_INFEASIBLE, 0.0, load)
-    return Fig6(models=tuple(models), p_max_mm=p_max_mm, cm_mm=cm_mm, rho=rho, load=load,
-                status=status, seconds=seconds)
+    rows = solve_points(points(models, p_max_mm, cm_max_mm, cm_points), solver, hand, seconds)
+    return from_rows(rows, seconds)
 
 
 def tolerated_p_max(load_n: float, model: str = "fpc", cm_mm: float = 0.0, p_max_mm_max=6.0,
@@ -115,7 +147,7 @@ def tolerated_p_max(load_n: float, model: str = "fpc", cm_mm: float = 0.0, p_max
     still supported (the paper: 2 N, perfect CM, FPC -> 2 mm), from W_max(P_max)
     on a grid (one batched solve), linearly interpolated where it crosses load_n."""
     grid = np.arange(0.0, p_max_mm_max + step_mm / 2, step_mm)
-    batch = problems(model, grid * 1e-3, np.array([cm_mm * 1e-3]), hand)
+    batch = problems(model, grid * 1e-3, np.full(grid.size, cm_mm * 1e-3), hand)
     solution = solve(batch, solver=solver)
     status = np.asarray(solution.status)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
@@ -206,5 +238,5 @@ def format_summary(result: Fig6, found: list) -> str:
         verdict = {True: "holds", False: "DOES NOT HOLD", None: "compare"}[c["holds"]]
         lines.append(f"- {c['claim']}: {c['measured']} [{verdict}]")
     solve_time = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items())
-    lines.append(f"\n{result.load.size} LPs, one batched solve per contact model ({solve_time})")
+    lines.append(f"\n{result.load.size} LPs, batched per contact model and chunk ({solve_time})")
     return "\n".join(lines)

@@ -7,10 +7,10 @@ Scores per candidate (all batched):
   max_cm_mm: the largest CM box half-width (x and z, as in Sec. V-A) at the settings'
     load with rho <= 1 (the capacity LP, `capacity.cm_directions`);
   rho_conventional: rho* of (6) for the same contacts.
-Unsolved scores are None with the candidate's status. `agreement` compares the
-uncertainty-aware ranking with the conventional one: Spearman's rank
-correlation over candidates solved by both, and the pairs among the top K whose
-order the two LPs swap.
+Unsolved scores are None with the candidate's status (never NaN in records).
+`agreement` compares the uncertainty-aware ranking with the conventional one:
+Spearman's rank correlation over candidates solved by both, and the pairs among
+the top K whose order the two LPs swap.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ CM_UNIT = 1e-3  # [m]: max_cm_mm = t * 1 mm
 
 @dataclasses.dataclass(frozen=True)
 class Ranking:
-    """order: candidate indices best first (solved ones, by rho_uncertain); scores
-    (n,) arrays with NaN where unsolved; status (n,) of (29); result: the candidates."""
+    """order: candidate positions best first (solved ones, by rho_uncertain); scores
+    (n,) arrays with NaN where unsolved; status (n,) of (29); result: the
+    candidates when ranked in memory (`rank`), None when built from records."""
 
     order: np.ndarray
     rho_uncertain: np.ndarray
@@ -38,17 +39,21 @@ class Ranking:
     max_load: np.ndarray
     max_cm_mm: np.ndarray
     status: np.ndarray
-    result: candidates.CandidateResult
+    result: candidates.CandidateResult | None = None
 
 
 def _solved(status):
     return np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
 
 
-def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None) -> Ranking:
-    """Generate n candidates and score every reachable one."""
-    settings = {**settings, "formulation": "uncertain"}
-    result = candidates.generate(hand, obj, fingers, n, settings, seed=seed, solver=solver)
+def _num(value):
+    return None if not np.isfinite(value) else float(value)
+
+
+def score(result: candidates.CandidateResult, hand, settings: dict, solver=None) -> list[dict]:
+    """The candidates' records (`CandidateResult.records`) with their scores:
+    rho_uncertain, rho_conventional, max_load_N, max_cm_mm (None where unsolved).
+    `result` must be of formulation (29) (`rank` and the CLI make it so)."""
     status = np.asarray(result.solution.status)
     rho = np.where(_solved(status), np.asarray(result.solution.rho), np.nan)
     problem = result.problem
@@ -64,10 +69,34 @@ def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None) -> R
     load = settings.get("load", 1.0)
     max_load = np.where(_solved(status), load / rho, np.where(
         status == Status.FRICTION_INFEASIBLE, 0.0, np.nan))
+    rows = result.records(hand)
+    for i, row in enumerate(rows):
+        row.update(rho_uncertain=_num(rho[i]), rho_conventional=_num(rho_conv[i]),
+                   max_load_N=_num(max_load[i]), max_cm_mm=_num(max_cm[i]))
+    return rows
+
+
+def from_records(rows: list[dict], result=None) -> Ranking:
+    """The Ranking of scored records (`score`), in their order (position i = rows[i])."""
+    def column(key):
+        return np.array([np.nan if r[key] is None else r[key] for r in rows], float)
+
+    status = np.array([int(Status.from_label(r["status"])) for r in rows], int)
+    rho = column("rho_uncertain")
     solved = np.flatnonzero(_solved(status))
     order = solved[np.argsort(rho[solved], kind="stable")]
-    return Ranking(order=order, rho_uncertain=rho, rho_conventional=rho_conv, max_load=max_load,
-                   max_cm_mm=max_cm, status=status, result=result)
+    return Ranking(order=order, rho_uncertain=rho, rho_conventional=column("rho_conventional"),
+                   max_load=column("max_load_N"), max_cm_mm=column("max_cm_mm"), status=status,
+                   result=result)
+
+
+def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None):
+    """Generate n candidates and score every reachable one, in memory; returns
+    (Ranking, scored records). The CLI runs `score` on chunks (sweep.run)."""
+    settings = {**settings, "formulation": "uncertain"}
+    result = candidates.generate(hand, obj, fingers, n, settings, seed=seed, solver=solver)
+    rows = score(result, hand, settings, solver)
+    return from_records(rows, result), rows
 
 
 def agreement(ranking: Ranking, top: int = 10) -> dict:
@@ -88,20 +117,11 @@ def agreement(ranking: Ranking, top: int = 10) -> dict:
             "conventional_best_rank_by_29": where}
 
 
-def records(ranking: Ranking, hand) -> list[dict]:
-    """One JSON-ready record per candidate, best first, then the unsolved."""
-    def num(a, i):
-        return None if np.isnan(a[i]) else float(a[i])
-
-    base = ranking.result.records(hand)
+def records(ranking: Ranking, rows: list[dict]) -> list[dict]:
+    """The scored records best first, then the unsolved, each with its `rank`."""
     ranked = set(ranking.order.tolist())
-    rest = [i for i in range(len(base)) if i not in ranked]
+    rest = [i for i in range(len(rows)) if i not in ranked]
     out = []
     for position, i in enumerate(list(ranking.order) + rest):
-        record = dict(base[i])
-        record.update(rank=position + 1 if position < len(ranking.order) else None,
-                      rho_uncertain=num(ranking.rho_uncertain, i),
-                      rho_conventional=num(ranking.rho_conventional, i),
-                      max_load_N=num(ranking.max_load, i), max_cm_mm=num(ranking.max_cm_mm, i))
-        out.append(record)
+        out.append({**rows[i], "rank": position + 1 if position < len(ranking.order) else None})
     return out

@@ -1,27 +1,45 @@
-"""Chunked, resumable batch runs (WORK IN PROGRESS for issue 5; not wired to the CLI yet).
+"""Chunked, resumable batch runs: the engine under `jaxgrasp fig6`, `candidates` and `rank`.
 
-A run is a validated config (a dict, e.g. read from TOML) and a list of work
-items cut into chunks. `run(config, items, work, out_dir, chunk_size)`:
+A run is a config (a JSON-ready dict: what determines the results) and a list
+of work items cut into chunks of `chunk_size`. `run(config, items, work, out_dir,
+chunk_size)`:
+
   * writes out_dir/manifest.json with the config, its SHA-256 and the chunk
-    count, and refuses an out_dir whose manifest has another config hash;
-  * for each chunk not yet done, calls work(chunk_items) -> list of JSON rows
-    and writes out_dir/chunks/NNNNN.jsonl atomically (write a temporary file,
-    fsync, os.replace), then records the chunk in the manifest (atomically);
-  * a rerun after an interruption (kill -9 included) skips the chunks on disk:
-    a chunk file exists only when complete, so no row is lost or duplicated;
-  * at the end, out_dir/results.jsonl is the chunks in order (atomically).
+    layout, and refuses an out_dir whose manifest holds another config;
+  * for each chunk not done yet, calls work(chunk_items) -> one JSON row per
+    item, writes out_dir/chunks/NNNNN.jsonl atomically (temporary file, fsync,
+    os.replace), then its record chunks/NNNNN.done.json (rows, seconds, SHA-256
+    of the chunk file), then refreshes the manifest's `done` table;
+  * a rerun after an interruption (kill -9 included) skips the chunks whose
+    record exists and whose file matches it: a chunk is written whole or not
+    at all, so no row is lost or duplicated, and the final results equal an
+    uninterrupted run's;
+  * when every chunk is done, out_dir/<results_name> is the chunks in order
+    (atomically) and `run` returns a `Run` with the rows.
+
+Multi-host: with `process_index` / `process_count` (default
+jax.process_index() / jax.process_count() after jax.distributed.initialize),
+process p runs the chunks with index % count == p on a shared folder; the
+process that sees the last chunk done assembles the results. The per-chunk
+records (not the manifest's `done` table, which each process rewrites from
+them) are the truth, so concurrent processes never lose each other's work.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
+import time
 from pathlib import Path
+
+from . import progress as progress_lib
 
 
 class SweepError(ValueError):
-    """An output folder that belongs to another config, or a bad chunk size."""
+    """An output folder that belongs to another config, a bad chunk size, a work
+    function that returned the wrong number of rows."""
 
 
 def config_hash(config: dict) -> str:
@@ -31,7 +49,8 @@ def config_hash(config: dict) -> str:
 
 def atomic_write(path: Path, text: str) -> None:
     """Write `text` to `path` so that readers see the old file or the whole new one."""
-    tmp = path.with_name(path.name + ".tmp")
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     with open(tmp, "w") as f:
         f.write(text)
         f.flush()
@@ -39,43 +58,121 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _manifest(out_dir: Path, config: dict, num_chunks: int) -> dict:
+def chunk_path(out_dir: Path, index: int) -> Path:
+    return Path(out_dir) / "chunks" / f"{index:05d}.jsonl"
+
+
+def _record_path(out_dir: Path, index: int) -> Path:
+    return Path(out_dir) / "chunks" / f"{index:05d}.done.json"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """A run's state: `complete` when every chunk is done; then `rows` holds every
+    item's row in item order and `path` the results file. `seconds`: the work
+    time of each chunk (as recorded when it ran, over any number of sessions)."""
+
+    out_dir: Path
+    num_chunks: int
+    done: int
+    computed_now: int
+    seconds: list
+    rows: list | None
+    path: Path | None
+
+    @property
+    def complete(self) -> bool:
+        return self.done == self.num_chunks
+
+
+def _done(out_dir: Path, index: int) -> dict | None:
+    """The chunk's record when the chunk is complete and unaltered, else None."""
+    record, path = _record_path(out_dir, index), chunk_path(out_dir, index)
+    if not (record.exists() and path.exists()):
+        return None
+    info = json.loads(record.read_text())
+    return info if info.get("sha256") == _sha256(path) else None
+
+
+def _open_manifest(out_dir: Path, config: dict, layout: dict) -> dict:
     path = out_dir / "manifest.json"
     digest = config_hash(config)
     if path.exists():
         manifest = json.loads(path.read_text())
-        if manifest["config_hash"] != digest:
-            raise SweepError(f"{out_dir}: holds a run of another config (hash "
-                             f"{manifest['config_hash'][:12]}, this one {digest[:12]}); "
-                             "use a new output folder or delete it")
+        if manifest.get("config_hash") != digest:
+            raise SweepError(
+                f"{out_dir}: holds a run of another config (hash {manifest.get('config_hash', '?')[:12]}, "
+                f"this one {digest[:12]}); use a new output folder, or --restart to discard it")
+        if {k: manifest.get(k) for k in layout} != layout:
+            raise SweepError(f"{out_dir}: holds a run cut into other chunks "
+                             f"({ {k: manifest.get(k) for k in layout} }); use a new output folder")
         return manifest
-    manifest = {"config": config, "config_hash": digest, "num_chunks": num_chunks}
+    manifest = {"config": config, "config_hash": digest, **layout, "done": {}}
     atomic_write(path, json.dumps(manifest, indent=1) + "\n")
     return manifest
 
 
-def chunk_path(out_dir: Path, index: int) -> Path:
-    return out_dir / "chunks" / f"{index:05d}.jsonl"
+def _refresh_manifest(out_dir: Path, manifest: dict, records: dict) -> None:
+    manifest = {**manifest, "done": {str(i): r for i, r in sorted(records.items())}}
+    atomic_write(out_dir / "manifest.json", json.dumps(manifest, indent=1) + "\n")
 
 
-def run(config: dict, items: list, work, out_dir, chunk_size: int, progress=None) -> Path:
-    """Run `work` over `items` in chunks, resumably; returns the results path."""
-    if chunk_size < 1:
-        raise SweepError(f"chunk_size: expected a positive integer, got {chunk_size}")
+def discard(out_dir, results_names=("results.jsonl",)) -> None:
+    """Delete a run's state (manifest, chunks, results) from out_dir; other files stay."""
+    out_dir = Path(out_dir)
+    for path in list((out_dir / "chunks").glob("*")) if (out_dir / "chunks").exists() else []:
+        path.unlink()
+    for name in ("manifest.json", *results_names):
+        if (out_dir / name).exists():
+            (out_dir / name).unlink()
+
+
+def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: bool = True,
+        label: str = "items", results_name: str = "results.jsonl",
+        process_index: int | None = None, process_count: int | None = None) -> Run:
+    """Run `work` over `items` in chunks, resumably (see the module docstring)."""
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise SweepError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    if process_index is None or process_count is None:
+        import jax
+        process_index, process_count = jax.process_index(), jax.process_count()
     out_dir = Path(out_dir)
     (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
     chunks = [items[i:i + chunk_size] for i in range(0, len(items), chunk_size)]
-    _manifest(out_dir, config, len(chunks))
-    for index, chunk in enumerate(chunks):
-        path = chunk_path(out_dir, index)
-        if path.exists():
-            continue
-        rows = work(chunk)
-        if len(rows) != len(chunk):
-            raise SweepError(f"chunk {index}: work returned {len(rows)} rows for {len(chunk)} items")
-        atomic_write(path, "".join(json.dumps(r) + "\n" for r in rows))
-        if progress is not None:
-            progress(index + 1, len(chunks))
-    results = out_dir / "results.jsonl"
-    atomic_write(results, "".join(chunk_path(out_dir, i).read_text() for i in range(len(chunks))))
-    return results
+    layout = {"num_items": len(items), "chunk_size": chunk_size, "num_chunks": len(chunks)}
+    manifest = _open_manifest(out_dir, config, layout)
+    records = {i: r for i in range(len(chunks)) if (r := _done(out_dir, i)) is not None}
+    mine = [i for i in range(len(chunks)) if i % process_count == process_index]
+    todo = [i for i in mine if i not in records]
+    computed = 0
+    with progress_lib.bar(sum(len(chunks[i]) for i in mine), label, quiet,
+                          initial=sum(len(chunks[i]) for i in mine if i in records)) as bar:
+        for index in todo:
+            start = time.perf_counter()
+            rows = work(chunks[index])
+            if len(rows) != len(chunks[index]):
+                raise SweepError(f"chunk {index}: work returned {len(rows)} rows for "
+                                 f"{len(chunks[index])} items")
+            path = chunk_path(out_dir, index)
+            atomic_write(path, "".join(json.dumps(r) + "\n" for r in rows))
+            records[index] = {"rows": len(rows), "seconds": time.perf_counter() - start,
+                              "sha256": _sha256(path)}
+            atomic_write(_record_path(out_dir, index), json.dumps(records[index]) + "\n")
+            _refresh_manifest(out_dir, manifest, records)
+            computed += 1
+            bar.update(len(rows))
+    # Other processes may have finished chunks meanwhile.
+    records = {i: r for i in range(len(chunks)) if (r := _done(out_dir, i)) is not None}
+    seconds = [records[i]["seconds"] if i in records else None for i in range(len(chunks))]
+    if len(records) < len(chunks):
+        return Run(out_dir, len(chunks), len(records), computed, seconds, None, None)
+    _refresh_manifest(out_dir, manifest, records)
+    text = "".join(chunk_path(out_dir, i).read_text() for i in range(len(chunks)))
+    results = out_dir / results_name
+    atomic_write(results, text)
+    rows = [json.loads(line) for line in text.splitlines()]
+    return Run(out_dir, len(chunks), len(chunks), computed, seconds, rows, results)

@@ -73,6 +73,11 @@ class Status(enum.IntEnum):
     def label(self) -> str:
         return self.name.lower()
 
+    @classmethod
+    def from_label(cls, label: str) -> "Status":
+        """The Status whose `label` this is (as written in JSON records)."""
+        return cls[label.upper()]
+
     @property
     def message(self) -> str:
         return _STATUS_MESSAGES[self]

@@ -172,9 +172,11 @@ def test_reachability_filter_keeps_facing_points_within_reach(standin, cylinder)
 def test_candidates_command_writes_one_record_per_candidate(tmp_path, capsys, cylinder_candidates):
     from jaxgrasp.cli import main
 
-    out = tmp_path / "candidates.jsonl"
-    assert main(["candidates", "--n", "48", "--seed", "3", "--out", str(out)]) == 0
-    records = [json.loads(line) for line in out.read_text().splitlines()]
+    # In chunks of 20 (the last one short): the same as one in-memory call.
+    assert main(["candidates", "--n", "48", "--seed", "3", "--chunk-size", "20",
+                 "--out", str(tmp_path)]) == 0
+    assert len(list((tmp_path / "chunks").glob("*.jsonl"))) == 3
+    records = [json.loads(line) for line in (tmp_path / "candidates.jsonl").read_text().splitlines()]
     assert [r["index"] for r in records] == list(range(48))
     # Same sampling, IK and LPs as the library call with the same seed.
     expected = [Status(int(s)).label for s in np.asarray(cylinder_candidates.solution.status)]

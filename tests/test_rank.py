@@ -17,7 +17,7 @@ from jaxgrasp.solve import solve
 def setup():
     hand = hand_lib.load_hand("kanazawa_standin")
     obj = objects.parse_object_spec(table2.OBJECT_SPEC)
-    return hand, obj, rank.rank(hand, obj, (0, 1, 2), 256, {"model": "fpc"}, seed=0)
+    return hand, obj, rank.rank(hand, obj, (0, 1, 2), 256, {"model": "fpc"}, seed=0)[0]
 
 
 def test_scores_match_single_solves(setup):
@@ -52,11 +52,19 @@ def test_agreement_reports_real_swaps(setup):
 def test_rank_command_writes_best_first(tmp_path, capsys, setup):
     from jaxgrasp.cli import main
 
-    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--out", str(tmp_path)]) == 0
+    # In chunks of 100: the same ranking as the in-memory one.
+    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "100",
+                 "--out", str(tmp_path)]) == 0
     records = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert len(records) == 256
     ranked = [r for r in records if r["rank"] is not None]
     assert [r["rank"] for r in ranked] == list(range(1, len(ranked) + 1))
     assert [r["index"] for r in ranked] == [int(i) for i in setup[2].order]
+    for r in ranked:
+        assert r["rho_uncertain"] == pytest.approx(setup[2].rho_uncertain[r["index"]], rel=1e-9)
+        expected = setup[2].max_cm_mm[r["index"]]
+        assert (r["max_cm_mm"] is None) == bool(np.isnan(expected))  # e.g. rho* > 1 at 1 N
+        if r["max_cm_mm"] is not None:
+            assert r["max_cm_mm"] == pytest.approx(expected, rel=1e-6)
     assert (tmp_path / "rank.png").read_bytes()[:4] == b"\x89PNG"
     assert "Spearman" in capsys.readouterr().out

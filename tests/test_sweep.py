@@ -52,3 +52,69 @@ def test_changed_config_is_refused(tmp_path):
     sweep.run({"a": 1}, [1, 2], lambda c: [{"x": x} for x in c], tmp_path, chunk_size=1)
     with pytest.raises(sweep.SweepError, match="another config"):
         sweep.run({"a": 2}, [1, 2], lambda c: [{"x": x} for x in c], tmp_path, chunk_size=1)
+
+
+def test_interrupted_fig6_command_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch,
+                                                                      capsys):
+    from jaxgrasp import fig6
+    from jaxgrasp.cli import main
+
+    argv = ["fig6", "--p-max", "0,3", "--cm-max", "10", "--cm-points", "3", "--chunk-size", "2"]
+    assert main([*argv, "--out", str(tmp_path / "whole")]) == 0
+    solve_points, calls = fig6.solve_points, []
+
+    def interrupted(chunk, solver):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(len(chunk))
+        return solve_points(chunk, solver)
+
+    monkeypatch.setattr(fig6, "solve_points", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--out", str(tmp_path / "cut")])
+    assert len(list((tmp_path / "cut" / "chunks").glob("*.done.json"))) == 2
+    monkeypatch.setattr(fig6, "solve_points", solve_points)
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path / "cut")]) == 0
+    assert "2 of 6 chunks were already done" in capsys.readouterr().err
+    for name in ("points.jsonl", "fig6.csv"):
+        assert (tmp_path / "cut" / name).read_text() == (tmp_path / "whole" / name).read_text()
+    # Another config in the same folder is refused; --restart discards the old run.
+    assert main([*argv[:-1], "3", "--out", str(tmp_path / "cut")]) == 2
+    assert "holds a run of another config" in capsys.readouterr().err
+    assert main([*argv[:-1], "3", "--out", str(tmp_path / "cut"), "--restart"]) == 0
+    assert len(list((tmp_path / "cut" / "chunks").glob("*.jsonl"))) == 4
+
+
+def test_a_corrupted_chunk_is_recomputed(tmp_path):
+    work = lambda c: [{"x": x} for x in c]  # noqa: E731
+    first = sweep.run({"a": 1}, list(range(6)), work, tmp_path, chunk_size=2)
+    sweep.chunk_path(tmp_path, 1).write_text('{"x": 99}\n')  # not what its record hashed
+    again = sweep.run({"a": 1}, list(range(6)), work, tmp_path, chunk_size=2)
+    assert again.computed_now == 1 and again.rows == first.rows == [{"x": x} for x in range(6)]
+
+
+def test_processes_share_chunks(tmp_path):
+    work = lambda c: [{"x": x} for x in c]  # noqa: E731
+    part = sweep.run({"a": 1}, list(range(10)), work, tmp_path, 2, process_index=1,
+                     process_count=2)
+    assert not part.complete and part.done == 2 and part.rows is None
+    whole = sweep.run({"a": 1}, list(range(10)), work, tmp_path, 2, process_index=0,
+                      process_count=2)
+    assert whole.complete and whole.computed_now == 3
+    assert [r["x"] for r in whole.rows] == list(range(10))
+
+
+def test_progress_bar_only_on_a_terminal():
+    from jaxgrasp import progress
+
+    class Stream:
+        def __init__(self, tty):
+            self.tty = tty
+
+        def isatty(self):
+            return self.tty
+
+    assert progress.enabled(False, Stream(True))
+    assert not progress.enabled(True, Stream(True))
+    assert not progress.enabled(False, Stream(False))

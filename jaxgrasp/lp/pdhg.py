@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import devices
 from ..types import LP, Array, pytree_dataclass
 from .polish import polish
 from .solution import LPSolution, LPStatus
@@ -165,7 +166,8 @@ class PDHG:
     LP's own); eps_infeasible: tolerance of the ray tests; crossover: lanes
     that end without an accepted polish (iteration limit) are re-solved by the
     interior-point method (`ipm.IPM`, in float64 when enabled) and polished, and
-    `crossover` says which.
+    `crossover` says which. shard: split the batch over all local devices
+    (`devices.batch_mesh`; no-op with one device).
     """
 
     eps_abs: float = 1e-9
@@ -186,6 +188,7 @@ class PDHG:
     dtype: str | None = None
     eps_infeasible: float = 1e-7
     crossover: bool = True
+    shard: bool = True
     name: str = "pdhg"
 
     # ---- one lane -------------------------------------------------------
@@ -366,22 +369,31 @@ class PDHG:
             x0, y0, lower, upper = (None if v is None else jnp.asarray(v)[None]
                                     for v in (x0, y0, lower, upper))
         lp, lower, upper, x0, y0 = self._defaults(lp, lower, upper, x0, y0)
+        n_in = lp.c.shape[0]
+        mask = np.ones(n_in, bool) if mask is None else np.asarray(mask, bool).reshape(n_in)
+        # Sharding: the batch and every sub-batch are multiples of the device
+        # count (padding lanes repeat lane 0 and are masked out).
+        mesh = devices.batch_mesh() if self.shard else None
+        k = devices.multiple(mesh)
+        (lp, lower, upper, x0, y0), _ = devices.pad_batch((lp, lower, upper, x0, y0), k)
         batch = lp.c.shape[0]
-        mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
+        mask = np.concatenate([mask, np.zeros(batch - n_in, bool)])
+        lp, lower, upper, x0, y0 = devices.shard((lp, lower, upper, x0, y0), mesh)
         scaled = _prepare_batch(self, lp, lower, upper)
         state = _init_batch(self, lp, scaled, x0, y0)
         # Lanes that are skipped start done.
-        state = state.replace(done=state.done | jnp.asarray(~mask))
+        state = state.replace(done=state.done | devices.shard(jnp.asarray(~mask), mesh))
         active = np.flatnonzero(mask)
-        size = _bucket(active.size)
+        size = devices.round_up(_bucket(active.size), k)
         while active.size:
             # Compact only when the running lanes fit a bucket 8 times smaller
             # (each bucket size is one compilation).
-            while size >= 8 * _bucket(active.size):
-                size //= 8
+            while size >= 8 * devices.round_up(_bucket(active.size), k):
+                size = devices.round_up(size // 8, k)
             idx = np.concatenate([active, np.full(size - active.size, active[0])])
             take = functools.partial(_take, idx=jnp.asarray(idx))
-            sub = _run_batch(self, take(lp), take(scaled), take(state), take(lower), take(upper))
+            sub = _run_batch(self, *devices.shard(
+                (take(lp), take(scaled), take(state), take(lower), take(upper)), mesh))
             keep = jnp.asarray(idx[:active.size])
             state = jax.tree_util.tree_map(
                 lambda full, part: full.at[keep].set(part[:active.size]), state, sub)
@@ -411,6 +423,7 @@ class PDHG:
         status = jnp.where(jnp.asarray(mask), status, int(LPStatus.SKIPPED))
         out = _solution(x, y, obj, status, state, polished).replace(
             crossover=jnp.asarray(crossed))
+        out = devices.unpad(out, n_in)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)
         return out

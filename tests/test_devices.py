@@ -1,0 +1,67 @@
+"""The batch axis sharded over 4 (forced) CPU devices gives the 1-device results:
+PDHG on Fig. 6 LPs, and IK + contacts of sampled candidates."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from jaxgrasp import candidates, devices, fig6, objects, table2
+    from jaxgrasp.lp import PDHG
+    from jaxgrasp.solve import solve
+
+    expected = int(sys.argv[2])
+    assert len(jax.local_devices()) == expected, jax.local_devices()
+    mesh = devices.batch_mesh()
+    assert devices.multiple(mesh) == expected
+    # 6 LPs: not a multiple of 4, so the sharded run pads.
+    p = np.array([0.0, 1.0, 2.0, 3.0, 0.5, 2.5]) * 1e-3
+    cm = np.array([0.0, 5.0, 10.0, 20.0, 2.0, 8.0]) * 1e-3
+    lp = solve(fig6.problems("fpc", p, cm), solver=PDHG())
+    hand = table2.standin_hand()
+    obj = objects.parse_object_spec(table2.OBJECT_SPEC)
+    plan = candidates.plan(hand, obj, (0, 1, 2), 6, seed=1)
+    batch, n = devices.pad_batch(tuple(np.asarray(a) for a in (plan.points, plan.normals,
+                                                                plan.starts)), devices.multiple(mesh))
+    shared = devices.replicate((hand, obj, plan.object_pose), mesh)
+    ik, _ = candidates.ik_and_contacts(shared[0], shared[1], *devices.shard(batch, mesh),
+                                       shared[2], plan.fingers, "fpc", 60)
+    assert len(ik.q.sharding.device_set) == expected
+    result = candidates.evaluate(hand, obj, plan, {"model": "fpc"})
+    np.savez(sys.argv[1], rho=np.asarray(lp.rho), status=np.asarray(lp.status),
+             x=np.asarray(lp.lp.x), q=result.q, cand_rho=np.asarray(result.solution.rho),
+             cand_status=np.asarray(result.solution.status))
+""")
+
+
+def test_four_devices_equal_one(tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(SCRIPT)
+    procs = {}
+    for count in (1, 4):
+        env = dict(os.environ)
+        flags = env.get("XLA_FLAGS", "").replace("--xla_force_host_platform_device_count=4", "")
+        if count > 1:
+            flags += f" --xla_force_host_platform_device_count={count}"
+        env["XLA_FLAGS"] = flags.strip()
+        env["JAX_PLATFORMS"] = "cpu"
+        procs[count] = subprocess.Popen([sys.executable, str(script), str(tmp_path / f"{count}.npz"),
+                                         str(count)], env=env, stderr=subprocess.PIPE, text=True)
+    for count, proc in procs.items():
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-3000:]
+    one, four = np.load(tmp_path / "1.npz"), np.load(tmp_path / "4.npz")
+    np.testing.assert_array_equal(one["status"], four["status"])
+    np.testing.assert_array_equal(one["cand_status"], four["cand_status"])
+    assert np.isfinite(one["rho"]).sum() >= 4
+    np.testing.assert_allclose(four["rho"], one["rho"], rtol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(four["x"], one["x"], rtol=1e-7, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(four["q"], one["q"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(four["cand_rho"], one["cand_rho"], rtol=1e-12, equal_nan=True)
