@@ -118,3 +118,20 @@ def test_progress_bar_only_on_a_terminal():
     assert progress.enabled(False, Stream(True))
     assert not progress.enabled(True, Stream(True))
     assert not progress.enabled(False, Stream(False))
+
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for quiet, tty in [(False, True), (True, True), (False, False)]:
+        stream = Terminal() if tty else io.StringIO()
+        with progress.bar(40, "LPs", quiet, initial=10, stream=stream) as bar:
+            time.sleep(0.2)
+            bar.update(10)
+        text = stream.getvalue()
+        if quiet or not tty:
+            assert text == ""
+        else:  # count, rate and ETA
+            assert "20/40" in text and "LPs/s" in text and "<" in text
