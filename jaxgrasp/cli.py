@@ -9,12 +9,14 @@
                                            sample N contact sets, IK, rho* for each
   jaxgrasp rank --hand H --object O --n N [--top K] --out DIR
                                            rank candidates by rho* (29), max load, max CM deviation
+  jaxgrasp search --hand H --object O --n N [--steps S] [--target T] --out DIR
+                                           posture search where (29) fails or rho* > 1
   jaxgrasp capacity CASE(.json|.jsonl) (--load | --cm-box DX,DY,DZ | --force FX,FY,FZ) [--json]
                                            the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
                                            the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
 
-fig6, candidates and rank are resumable sweeps: --config FILE (TOML or YAML)
+fig6, candidates, rank and search are resumable sweeps: --config FILE (TOML or YAML)
 gives their options, --chunk-size the work per chunk, --quiet silences the
 progress bar, and rerunning the command after an interruption resumes it
 (--restart discards the previous run instead).
@@ -438,6 +440,57 @@ def cmd_rank(args) -> int:
     return 0
 
 
+@_usage_errors
+def cmd_search(args) -> int:
+    from pathlib import Path
+
+    from . import candidates, search
+    from .plot import search_png
+    from .sweep import atomic_write
+
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = {**_problem_settings(args), "formulation": "uncertain"}
+    _positive(args, "n", "steps", "chunk_size", "sample")
+    for dest in ("target", "learning_rate", "contact_tol"):
+        if not getattr(args, dest) > 0:
+            raise UsageError(f"{_opt(args, dest)}: expected a positive number")
+    if args.project_iterations < 0:
+        raise UsageError(f"{_opt(args, 'project_iterations')}: expected an integer >= 0")
+    solver = _solver(args.solver, _opt(args, "solver"))
+    search_settings = search.SearchSettings(
+        target=args.target, steps=args.steps, learning_rate=args.learning_rate,
+        contact_tol=args.contact_tol, optimise_pose=args.optimise_pose,
+        project_iterations=args.project_iterations)
+    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
+                              object_pose=_object_pose(args))
+
+    def work(indices):
+        return search.search_candidates(hand, obj, sampled, settings, search_settings,
+                                        indices=indices, solver=solver)
+
+    run = _sweep(args, list(range(args.n)), work, "candidates", "search.jsonl")
+    if not run.complete:
+        return 0
+    out = Path(args.out)
+    summary = search.summarise(run.rows, {"sample": sampled.seconds,
+                                          "search (all chunks)": sum(run.seconds)})
+    atomic_write(out / "search_summary.json", json.dumps(summary, indent=1) + "\n")
+    search_png(run.rows, out / "search.png", sample=args.sample, target=args.target)
+    fraction = summary["fraction_rescued"]
+    print(f"{args.n} candidates; searched {summary['searched']} (friction_infeasible or "
+          f"cannot_grasp), rescued {summary['rescued']}"
+          + ("" if fraction is None else f" ({100 * fraction:.1f} %)")
+          + f"; median steps of the rescued {summary['median_steps_rescued']}; "
+          f"{sum(run.seconds):.1f} s over {run.num_chunks} chunks")
+    for status, entry in sorted(summary["by_initial_status"].items()):
+        print(f"  {status:20s} searched {entry['searched']:5d}  rescued {entry['rescued']:5d}")
+    if summary["best_rescued_rho"] is not None:
+        print(f"  best rescued rho* (HiGHS re-verified) {summary['best_rescued_rho']:.4f}; "
+              f"largest |rho_search - rho_verified| {summary['max_abs_rho_search_minus_verified']:.2e}")
+    print(f"wrote {out / 'search.jsonl'}, {out / 'search_summary.json'}, {out / 'search.png'}")
+    return 0
+
+
 CAPACITY_MEANING = {
     "load": "largest load = t x the case's load (REWS scaled by t)",
     "cm_box": "largest CM box = t x the given half-widths, at the case's load",
@@ -560,6 +613,22 @@ def build_parser() -> argparse.ArgumentParser:
                       "config.toml; the run's manifest and chunks)")
     p.add_argument("--top", type=int, default=10)
     p.set_defaults(func=cmd_rank, parser=p)
+    p = sub.add_parser("search", help="posture search from candidates that are friction-"
+                       "infeasible or cannot grasp (optax), re-verified by HiGHS",
+                       allow_abbrev=False)
+    _sampling_options(p, 256, "output folder (search.jsonl, search_summary.json, search.png, "
+                      "config.toml; the run's manifest and chunks)")
+    p.add_argument("--steps", type=int, default=200, help="step limit per candidate")
+    p.add_argument("--target", type=float, default=1.0, help="stop at rho* <= target")
+    p.add_argument("--learning-rate", type=float, default=0.004, help="Adam step size [rad]")
+    p.add_argument("--contact-tol", type=float, default=1e-4,
+                   help="largest fingertip-surface error of a proposed grasp [m]")
+    p.add_argument("--project-iterations", type=int, default=4,
+                   help="IK iterations per step that put the fingertips back on the surface")
+    p.add_argument("--optimise-pose", action="store_true",
+                   help="also search the object pose relative to the hand")
+    p.add_argument("--sample", type=int, default=24, help="candidates drawn in search.png")
+    p.set_defaults(func=cmd_search, parser=p)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
     p.add_argument("--load", action="store_true", help="scale the whole REWS (largest load)")

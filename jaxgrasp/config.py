@@ -9,7 +9,7 @@ line with '-' or '_' (`cm-points` or `cm_points`), plus an optional
     p_max = [0, 1, 2, 3]     # or "0,1,2,3", as on the command line
     cm_points = 201
 
-Every option of `jaxgrasp fig6`, `candidates` and `rank` has its field (except
+Every option of `jaxgrasp fig6`, `candidates`, `rank` and `search` has its field (except
 --config itself); options given on the command line override the file. Fields
 are checked against the command's options: an unknown field, a value of the
 wrong type or not among the choices fails with the file, the field and what

@@ -85,7 +85,7 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
     tip_point_obj = centers - radius[:, None] * outward
     # Body-fixed contact points (other fingertips: their centres, unused).
     tip_point_hand = (all_centers.at[idx].set(tip_point_obj) - shift) @ rot
-    local = jax.lax.stop_gradient(hand_lib.world_to_local(hand, q, tip_point_hand))
+    local = hand_lib.world_to_local(hand, q, tip_point_hand)
     jacp, jacr = hand_lib.point_jacobians(hand, q, local)
     jacp = jnp.einsum("ab,fbk->fak", rot, jacp)[idx]
     jac_dq = jnp.einsum("ab,fbkl->fakl", rot, hand_lib.point_jacobian_dq(hand, q, local))[idx]

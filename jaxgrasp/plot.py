@@ -63,3 +63,27 @@ def ranking_png(ranking, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def search_png(rows, path, sample: int = 24, target: float = 1.0):
+    """rho* (+ M t* while friction-infeasible) of the elastic LP against the step, for a
+    sample of searched candidates (records of `search.SearchResult.records`; rescued
+    solid, others dashed), log scale."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    searched = [r for r in rows if r.get("history_lp")]
+    picked = np.unique(np.linspace(0, len(searched) - 1, min(sample, len(searched))).astype(int)) \
+        if searched else []
+    for i in picked:
+        trace = np.array(searched[i]["history_lp"], float)
+        ax.plot(np.arange(trace.size), trace, lw=1.0, ls="-" if searched[i]["rescued"] else "--")
+    ax.axhline(target, color="k", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("rho* + M t* (elastic LP (29)), log scale")
+    ax.grid(alpha=0.3)
+    rescued = sum(bool(r["rescued"]) for r in searched)
+    ax.set_title(f"Posture search: {rescued} of {len(searched)} rescued; {len(picked)} shown "
+                 "(solid: rescued, dashed: not)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -26,7 +26,7 @@ def parse(command, argv, tmp_path=None, text=None, suffix=".toml"):
     return config.apply(args.parser, args, args_argv, command)
 
 
-@pytest.mark.parametrize("command", ["fig6", "candidates", "rank"])
+@pytest.mark.parametrize("command", ["fig6", "candidates", "rank", "search"])
 def test_every_option_has_a_config_field(command, tmp_path):
     p = subparser(command)
     fields = config.options(p)

@@ -90,6 +90,26 @@ def test_table2_end_to_end_both_models(standin):
             np.testing.assert_allclose(ours, paper, atol=5e-3 * np.abs(paper).max())
 
 
+def test_contact_derivatives_in_the_posture_match_finite_differences(standin, cylinder):
+    """d/dq of the contacts (the point moves on the fingertip and the surface): what
+    the posture search differentiates. Central differences, float64."""
+    q = np.asarray(standin.mj.key("table2").qpos) + 0.02
+    d = np.random.default_rng(3).normal(size=q.size)
+    d /= np.linalg.norm(d)
+
+    def parts(x):
+        touch = contacts_lib.posture_contacts(standin, x, cylinder, FINGERS, "soft")
+        c = touch.contacts
+        return c.position, c.normal, c.jacobian, c.jacobian_dq, touch.signed_distance
+
+    _, tangents = jax.jvp(parts, (jnp.asarray(q),), (jnp.asarray(d),))
+    h = 1e-6
+    plus, minus = parts(jnp.asarray(q + h * d)), parts(jnp.asarray(q - h * d))
+    for ad, p, m in zip(tangents, plus, minus):
+        fd = (np.asarray(p) - np.asarray(m)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(ad), fd, atol=1e-7 * max(1.0, np.abs(fd).max()))
+
+
 def rotation(axis, angle):
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     quat = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
