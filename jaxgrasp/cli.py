@@ -290,6 +290,12 @@ def cmd_case(args) -> int:
     return 0
 
 
+def _uncertain_only(args, command: str) -> None:
+    if args.formulation != "uncertain":
+        raise UsageError(f"{_opt(args, 'formulation')}: {command} works on LP (29) "
+                         f"('uncertain'), got {args.formulation!r}")
+
+
 def _positive(args, *dests):
     for dest in dests:
         if not getattr(args, dest) >= 1:
@@ -392,8 +398,9 @@ def cmd_rank(args) -> int:
     from .plot import ranking_png
     from .sweep import atomic_write
 
+    _uncertain_only(args, "rank (which solves (6) beside it)")
     hand, obj, fingers = _hand_object_fingers(args)
-    settings = {**_problem_settings(args), "formulation": "uncertain"}
+    settings = _problem_settings(args)
     _positive(args, "n", "top", "chunk_size")
     solver = _solver(args.solver, _opt(args, "solver"))
     sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
@@ -448,8 +455,9 @@ def cmd_search(args) -> int:
     from .plot import search_png
     from .sweep import atomic_write
 
+    _uncertain_only(args, "search")
     hand, obj, fingers = _hand_object_fingers(args)
-    settings = {**_problem_settings(args), "formulation": "uncertain"}
+    settings = _problem_settings(args)
     _positive(args, "n", "steps", "chunk_size", "sample")
     for dest in ("target", "learning_rate", "contact_tol"):
         if not getattr(args, dest) > 0:

@@ -93,6 +93,9 @@ def test_bad_choice_and_value_checks_name_the_field(tmp_path, capsys):
     assert f"{path}: cm_box: expected 3 numbers, got 2" in capsys.readouterr().err
     assert main(["fig6", "--config", str(tmp_path / "missing.toml")]) == 2
     assert "missing.toml: no such file" in capsys.readouterr().err
+    path.write_text('formulation = "conventional"\n')
+    assert main(["search", "--out", str(tmp_path), "--config", str(path)]) == 2
+    assert f"{path}: formulation: search works on LP (29)" in capsys.readouterr().err
 
 
 def test_saved_config_reproduces_the_run(tmp_path, capsys):
