@@ -83,11 +83,11 @@ def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = 1.0, mu_s: f
                          "contype": "5", "conaffinity": "7"})
     body = fragments.body
     if any(cm_offset):
-        # The CM moves in the object frame: an explicit inertial at the offset.
+        # The CM moves in the object frame: an explicit inertial at the offset
+        # (with an inertial element, MuJoCo ignores the geom's mass).
         inertia = _inertia_of(fragments, load / GRAVITY)
-        body = body.replace("<geom ", f'<inertial pos="{_numbers(cm_offset)}" mass="{load / GRAVITY!r}" '
-                            f'diaginertia="{_numbers(inertia)}"/><geom ', 1)
-        body = re.sub(r' mass="[^"]*"(?=[^>]*name="object_geom")', "", body)
+        body = body.replace("<geom ", f'<inertial pos="{_numbers(cm_offset)}" '
+                            f'mass="{load / GRAVITY!r}" diaginertia="{_numbers(inertia)}"/><geom ', 1)
     bottom = _lowest_point(obj) + object_offset[1]
     table = (f'<body name="table" pos="0 {bottom - 0.01!r} 0"><geom name="table" type="box" '
              'size="0.15 0.01 0.15" contype="4" conaffinity="4" rgba="0.3 0.5 0.3 1"/></body>')

@@ -60,3 +60,18 @@ def test_trials_repeat_with_the_seed(grasp):
     ([0.0, 0.02, 0.001], 1.0, "C"), ([0.0, 0.001, 0.002], 0.0, "D")])
 def test_classify(height, tilt, group):
     assert simulate.classify(np.array(height), tilt, 0.03) == group
+
+
+def test_scene_mass_cm_and_offset(grasp):
+    import mujoco
+
+    _, obj, _, _, _ = grasp
+    xml = simulate.scene_xml(HAND_XML, obj, load=0.7, cm_offset=(0.002, 0.0, -0.001),
+                             object_offset=(0.001, 0.0, 0.0))
+    m = mujoco.MjModel.from_xml_string(xml)
+    body = m.body("object")
+    assert body.mass[0] == pytest.approx(0.7 / simulate.GRAVITY)
+    np.testing.assert_allclose(body.ipos, [0.002, 0.0, -0.001], atol=1e-12)
+    np.testing.assert_allclose(body.pos, [0.001, 0.0, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match="model"):
+        simulate.scene_xml(HAND_XML, obj, model="rigid")
