@@ -100,7 +100,7 @@ def test_bad_choice_and_value_checks_name_the_field(tmp_path, capsys):
 
 def test_saved_config_reproduces_the_run(tmp_path, capsys):
     out = tmp_path / "run"
-    text = 'p_max = [0, 3]\ncm_max = 10.0\ncm_points = 3\nchunk_size = 4\n'
+    text = 'p_max = [0, 3]\ncm_max = 10.0\ncm_points = 3\nchunk_size = 6\n'
     (tmp_path / "fig6.toml").write_text(text)
     assert main(["fig6", "--config", str(tmp_path / "fig6.toml"), "--out", str(out)]) == 0
     saved = out / "config.toml"
@@ -113,7 +113,7 @@ def test_saved_config_reproduces_the_run(tmp_path, capsys):
     capsys.readouterr()
     # The saved config is the same run: it resumes (nothing recomputed) with equal results.
     assert main(["fig6", "--config", str(saved), "--out", str(out)]) == 0
-    assert "3 of 3 chunks were already done" in capsys.readouterr().err
+    assert "2 of 2 chunks were already done" in capsys.readouterr().err
     assert (out / "points.jsonl").read_text() == first
 
 

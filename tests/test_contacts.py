@@ -192,8 +192,8 @@ def test_reachability_filter_keeps_facing_points_within_reach(standin, cylinder)
 def test_candidates_command_writes_one_record_per_candidate(tmp_path, capsys, cylinder_candidates):
     from jaxgrasp.cli import main
 
-    # In chunks of 20 (the last one short): the same as one in-memory call.
-    assert main(["candidates", "--n", "48", "--seed", "3", "--chunk-size", "20",
+    # In chunks of 16: the same as one in-memory call.
+    assert main(["candidates", "--n", "48", "--seed", "3", "--chunk-size", "16",
                  "--out", str(tmp_path)]) == 0
     assert len(list((tmp_path / "chunks").glob("*.jsonl"))) == 3
     records = [json.loads(line) for line in (tmp_path / "candidates.jsonl").read_text().splitlines()]

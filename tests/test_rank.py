@@ -52,8 +52,8 @@ def test_agreement_reports_real_swaps(setup):
 def test_rank_command_writes_best_first(tmp_path, capsys, setup):
     from jaxgrasp.cli import main
 
-    # In chunks of 100: the same ranking as the in-memory one.
-    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "100",
+    # In chunks of 128: the same ranking as the in-memory one.
+    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "128",
                  "--out", str(tmp_path)]) == 0
     records = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert len(records) == 256

@@ -84,12 +84,11 @@ def highs_objective(terms, variables, settings):
     return float(solution.objective) + float(penalty)
 
 
-@pytest.mark.parametrize("lane, pose", [(1, False), (2, False), (3, False), (2, True)])
-def test_objective_gradient_matches_finite_differences(setup, lane, pose):
-    """Lane 1 is over the torque limit, lanes 2 and 3 friction-infeasible (t* > 0);
-    with pose, the object's pose offset is a variable too. (Lane 0, the exact
-    Table II posture, is a kink of rho*: its one-sided derivatives differ.)"""
-    hand, obj, q0, _ = setup
+@pytest.fixture(scope="module")
+def objective_functions(setup):
+    """Jitted LP terms and objective value-and-gradient, shared by the gradient
+    tests (one compilation per variable structure)."""
+    hand, obj, _, _ = setup
     settings = search.SearchSettings()
     target = search.Target(fingers=FINGERS, settings=search._Frozen(SETTINGS))
     terms = jax.jit(lambda v: search.lane_terms(v, hand, obj, target, contacts_lib.IDENTITY,
@@ -97,6 +96,16 @@ def test_objective_gradient_matches_finite_differences(setup, lane, pose):
     value_and_grad = jax.jit(jax.value_and_grad(
         lambda v: search.objective(v, hand, obj, target, contacts_lib.IDENTITY, settings),
         has_aux=True))
+    return settings, terms, value_and_grad
+
+
+@pytest.mark.parametrize("lane, pose", [(1, False), (2, False), (3, False), (2, True)])
+def test_objective_gradient_matches_finite_differences(setup, objective_functions, lane, pose):
+    """Lane 1 is over the torque limit, lanes 2 and 3 friction-infeasible (t* > 0);
+    with pose, the object's pose offset is a variable too. (Lane 0, the exact
+    Table II posture, is a kink of rho*: its one-sided derivatives differ.)"""
+    hand, obj, q0, _ = setup
+    settings, terms, value_and_grad = objective_functions
     rng = np.random.default_rng(lane)
     variables = {"q": jnp.asarray(q0[lane])}
     direction = {"q": rng.normal(size=q0.shape[1])
