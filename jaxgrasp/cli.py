@@ -15,6 +15,9 @@
                                            the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
                                            the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
+  jaxgrasp simulate (--q Q | --keyframe K) [--trials N] [--engine mjx|c] [--check-c N] --out DIR
+                                           the paper's Fig. 7 in MJX: outcome groups A-D of the
+                                           proposed (29) and conventional (6) inputs
 
 fig6, candidates, rank and search are resumable sweeps: --config FILE (TOML or YAML)
 gives their options, --chunk-size the work per chunk, --quiet silences the
@@ -206,7 +209,8 @@ def _problem_settings(args) -> dict:
     gravity = _floats(args.gravity, _opt(args, "gravity"), 3)
     if not any(gravity):
         raise UsageError(f"{_opt(args, 'gravity')}: expected a nonzero direction")
-    return dict(model=args.model, formulation=args.formulation, load=args.load,
+    return dict(model=args.model, formulation=getattr(args, "formulation", "uncertain"),
+                load=args.load,
                 gravity=tuple(gravity),
                 cm_deviation=tuple(_floats(args.cm_box, _opt(args, "cm_box"), 3)),
                 mu_s=args.mu_s, mu_m=args.mu_m, p_max_object=args.p_max_object,
@@ -269,15 +273,7 @@ def cmd_case(args) -> int:
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
-    if (args.q is None) == (args.keyframe is None):
-        raise UsageError("give the posture with exactly one of --q and --keyframe")
-    if args.keyframe is not None:
-        names = [hand.mj.key(k).name for k in range(hand.mj.nkey)]
-        if args.keyframe not in names:
-            raise UsageError(f"--keyframe: {hand.name!r} has keyframes {names}")
-        q = np.array(hand.mj.key(args.keyframe).qpos)
-    else:
-        q = np.array(_floats(args.q, "--q", hand.num_joints))
+    q = _posture(args, hand)
     posture = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"],
                                             object_pose=_object_pose(args))
     for f, gap in zip(fingers, np.asarray(posture.signed_distance)):
@@ -288,6 +284,37 @@ def cmd_case(args) -> int:
     case = problem_to_case(problem, name=f"{hand.name} on {args.object}")
     print(json.dumps(case, indent=1 if args.pretty else None))
     return 0
+
+
+def _posture(args, hand):
+    """The posture given by --q or --keyframe (exactly one)."""
+    import numpy as np
+
+    if (args.q is None) == (args.keyframe is None):
+        raise UsageError("give the posture with exactly one of --q and --keyframe")
+    if args.keyframe is not None:
+        names = [hand.mj.key(k).name for k in range(hand.mj.nkey)]
+        if args.keyframe not in names:
+            raise UsageError(f"{_opt(args, 'keyframe')}: {hand.name!r} has keyframes {names}")
+        return np.array(hand.mj.key(args.keyframe).qpos)
+    return np.array(_floats(args.q, _opt(args, "q"), hand.num_joints))
+
+
+def _hand_mjcf(args) -> str:
+    from . import hand as hand_lib
+
+    try:
+        return hand_lib.mjcf_text(args.hand)
+    except hand_lib.HandError as e:
+        raise UsageError(f"{_opt(args, 'hand')}: {e}") from None
+
+
+def _simulation_checks(args, prefix: str) -> None:
+    """The options shared by `simulate` (prefix "") and the --simulate hooks ("sim_")."""
+    _positive(args, prefix + "trials", prefix + "chunk_size")
+    if _floats(args.gravity, _opt(args, "gravity"), 3) != [0.0, -1.0, 0.0]:
+        raise UsageError(f"{_opt(args, 'gravity')}: simulated trials lift against -y; "
+                         "expected 0,-1,0")
 
 
 def _uncertain_only(args, command: str) -> None:
@@ -302,6 +329,70 @@ def _positive(args, *dests):
             raise UsageError(f"{_opt(args, dest)}: expected a positive integer")
 
 
+def _sampled_candidates(args, command: str, *counts):
+    """The set-up of rank and search: (hand, object, fingers, grasp settings,
+    solver, candidates.plan of --n contact sets), after checking the options."""
+    from . import candidates
+
+    _uncertain_only(args, command)
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = _problem_settings(args)
+    _positive(args, "n", "chunk_size", *counts)
+    if args.simulate:
+        _simulation_checks(args, "sim_")
+        _hand_mjcf(args)
+    solver = _solver(args.solver, _opt(args, "solver"))
+    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
+                              object_pose=_object_pose(args))
+    return hand, obj, fingers, settings, solver, sampled
+
+
+SIMULATE_PREFIXES = ("simulate", "sim_")
+
+
+def _simulate_options(p):
+    """The --simulate hook of rank and search."""
+    p.add_argument("--simulate", action="store_true",
+                   help="check the survivors in simulated trials (MJX) and add the outcome "
+                   "group to their records")
+    p.add_argument("--sim-trials", type=int, default=10,
+                   help="seeded trials per survivor (trial 0 unperturbed; default 10)")
+    p.add_argument("--sim-top", type=int, help="simulate only the best K survivors by rho*")
+    p.add_argument("--sim-engine", choices=["mjx", "c"], default="mjx")
+    p.add_argument("--sim-chunk-size", type=int, default=50, help="trials per MJX call")
+    p.add_argument("--sim-seed", type=int, default=0)
+
+
+def _simulate_survivors(args, hand, obj, fingers, settings, rows, survives, rho_key):
+    """rows with their "simulation" entries when --simulate (survivors.check), else rows."""
+    from . import survivors
+    from .progress import bar
+
+    if not args.simulate:
+        return rows, None
+    _simulation_checks(args, "sim_")
+    if args.sim_top is not None and args.sim_top < 1:
+        raise UsageError(f"{_opt(args, 'sim_top')}: expected a positive integer")
+    pose = _object_pose(args)
+    best = sorted((r[rho_key], i) for i, r in enumerate(rows) if survives(r))
+    keep = {i for _, i in best[:args.sim_top]}
+    total = len(keep) * args.sim_trials
+    with bar(total, "trials", args.quiet) as progress:
+        checked = survivors.check(
+            hand, _hand_mjcf(args), obj, fingers, settings, rows, keep, trials=args.sim_trials,
+            seed=args.sim_seed, engine=args.sim_engine, chunk_size=args.sim_chunk_size,
+            solver=_solver(args.solver, _opt(args, "solver")), object_pose=pose,
+            progress=progress.update)
+    return checked, survivors.summary(checked)
+
+
+def _simulated_line(simulated: dict) -> str:
+    groups = " ".join(f"{g} {n}" for g, n in simulated["unperturbed_groups"].items())
+    lifted = simulated["mean_lifted"]
+    return (f"simulated {simulated['simulated']} survivors: unperturbed groups {groups}; mean "
+            f"fraction lifted (A+B) {'n/a' if lifted is None else f'{lifted:.2f}'}")
+
+
 def _sweep(args, items, work, label: str, results_name: str):
     """Run `work` over `items` resumably in args.out (sweep.run); saves config.toml."""
     from pathlib import Path
@@ -314,8 +405,10 @@ def _sweep(args, items, work, label: str, results_name: str):
     resolved = config_lib.resolved(args.parser, args, args.command)
     if args.restart:
         sweep.discard(out, (results_name,))
+    # The simulated check runs after the sweep: its options do not change the sweep's work.
+    hashed = {k: v for k, v in resolved.items() if not k.startswith(SIMULATE_PREFIXES)}
     try:
-        run = sweep.run(resolved, items, work, out, args.chunk_size, quiet=args.quiet,
+        run = sweep.run(hashed, items, work, out, args.chunk_size, quiet=args.quiet,
                         label=label, results_name=results_name)
     except sweep.SweepError as e:
         raise UsageError(f"{_opt(args, 'out')}: {e}") from None
@@ -398,13 +491,8 @@ def cmd_rank(args) -> int:
     from .plot import ranking_png
     from .sweep import atomic_write
 
-    _uncertain_only(args, "rank (which solves (6) beside it)")
-    hand, obj, fingers = _hand_object_fingers(args)
-    settings = _problem_settings(args)
-    _positive(args, "n", "top", "chunk_size")
-    solver = _solver(args.solver, _opt(args, "solver"))
-    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
-                              object_pose=_object_pose(args))
+    hand, obj, fingers, settings, solver, sampled = _sampled_candidates(
+        args, "rank (which solves (6) beside it)", "top")
 
     def work(indices):
         result = candidates.evaluate(hand, obj, sampled, settings, indices=indices, solver=solver)
@@ -417,9 +505,13 @@ def cmd_rank(args) -> int:
     found = rank.agreement(ranking, args.top)
     out = Path(args.out)
     records = rank.records(ranking, run.rows)
+    records, simulated = _simulate_survivors(
+        args, hand, obj, fingers, settings, records,
+        lambda r: r["status"] == "graspable", "rho_uncertain")
     atomic_write(out / "rank.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     atomic_write(out / "rank_summary.json", json.dumps(
-        {**found, "seconds": {"sample": sampled.seconds, "score (all chunks)": sum(run.seconds)}},
+        {**found, "simulation": simulated,
+         "seconds": {"sample": sampled.seconds, "score (all chunks)": sum(run.seconds)}},
         indent=1) + "\n")
     ranking_png(ranking, out / "rank.png")
     print(f"{args.n} candidates, {len(ranking.order)} solved; top {args.top} by rho* of (29):")
@@ -436,6 +528,8 @@ def cmd_rank(args) -> int:
         print(f"{r['rank']:>4} {r['index']:>5} {fmt(r['rho_uncertain'], '8.4f')} "
               f"{fmt(r['rho_conventional'], '8.4f')} {fmt(r['max_load_N'], '7.3f')} "
               f"{fmt(r['max_cm_mm'], '6.2f')}  {points}")
+    if simulated is not None:
+        print(_simulated_line(simulated))
     spearman = "n/a" if found["spearman"] is None else f"{found['spearman']:.3f}"
     best_rank = found["conventional_best_rank_by_29"]
     print(f"Spearman rank correlation of (29) and (6) over {found['solved_by_both']} candidates: "
@@ -451,26 +545,24 @@ def cmd_rank(args) -> int:
 def cmd_search(args) -> int:
     from pathlib import Path
 
-    from . import candidates, search
+    from . import search
     from .plot import search_png
     from .sweep import atomic_write
 
-    _uncertain_only(args, "search")
-    hand, obj, fingers = _hand_object_fingers(args)
-    settings = _problem_settings(args)
-    _positive(args, "n", "steps", "chunk_size", "sample")
+    if args.simulate and args.optimise_pose:
+        raise UsageError(f"{_opt(args, 'simulate')}: the simulated scene holds the object at "
+                         "one pose; it cannot check grasps of --optimise-pose")
     for dest in ("target", "learning_rate", "contact_tol"):
         if not getattr(args, dest) > 0:
             raise UsageError(f"{_opt(args, dest)}: expected a positive number")
     if args.project_iterations < 0:
         raise UsageError(f"{_opt(args, 'project_iterations')}: expected an integer >= 0")
-    solver = _solver(args.solver, _opt(args, "solver"))
+    hand, obj, fingers, settings, solver, sampled = _sampled_candidates(
+        args, "search", "steps", "sample")
     search_settings = search.SearchSettings(
         target=args.target, steps=args.steps, learning_rate=args.learning_rate,
         contact_tol=args.contact_tol, optimise_pose=args.optimise_pose,
         project_iterations=args.project_iterations)
-    sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
-                              object_pose=_object_pose(args))
 
     def work(indices):
         return search.search_candidates(hand, obj, sampled, settings, search_settings,
@@ -482,6 +574,11 @@ def cmd_search(args) -> int:
     out = Path(args.out)
     summary = search.summarise(run.rows, {"sample": sampled.seconds,
                                           "search (all chunks)": sum(run.seconds)})
+    rows, simulated = _simulate_survivors(args, hand, obj, fingers, settings, run.rows,
+                                          lambda r: r["rescued"], "rho")
+    if simulated is not None:
+        summary["simulation"] = simulated
+        atomic_write(out / "search.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     atomic_write(out / "search_summary.json", json.dumps(summary, indent=1) + "\n")
     search_png(run.rows, out / "search.png", sample=args.sample, target=args.target)
     fraction = summary["fraction_rescued"]
@@ -495,7 +592,46 @@ def cmd_search(args) -> int:
     if summary["best_rescued_rho"] is not None:
         print(f"  best rescued rho* (HiGHS re-verified) {summary['best_rescued_rho']:.4f}; "
               f"largest |rho_search - rho_verified| {summary['max_abs_rho_search_minus_verified']:.2e}")
+    if simulated is not None:
+        print(_simulated_line(simulated))
     print(f"wrote {out / 'search.jsonl'}, {out / 'search_summary.json'}, {out / 'search.png'}")
+    return 0
+
+
+@_usage_errors
+def cmd_simulate(args) -> int:
+    from pathlib import Path
+
+    from . import fig7
+    from .progress import bar
+    from .sweep import atomic_write
+
+    hand_xml = _hand_mjcf(args)
+    hand, obj, fingers = _hand_object_fingers(args)
+    settings = _problem_settings(args)
+    _simulation_checks(args, "")
+    if args.check_c < 0:
+        raise UsageError(f"{_opt(args, 'check_c')}: expected an integer >= 0")
+    scales = _floats(args.scales, _opt(args, "scales")) if args.scales else []
+    if any(not v > 0 for v in scales):
+        raise UsageError(f"{_opt(args, 'scales')}: expected positive scale factors")
+    q = _posture(args, hand)
+    models = fig7.MODELS if args.model == "both" else (args.model,)
+    settings_per_model = 1 + (1 + 1 + len(scales))  # proposed, conventional, matched, scales
+    with bar(len(models) * settings_per_model * args.trials, "trials", args.quiet) as progress:
+        record = fig7.run(hand, hand_xml, obj, q, fingers, settings, models=models,
+                          trials=args.trials, seed=args.seed, engine=args.engine,
+                          check_c=args.check_c, scales=scales, chunk_size=args.chunk_size,
+                          collide=args.collide, solver=_solver(args.solver, _opt(args, "solver")),
+                          progress=progress.update, object_pose=_object_pose(args))
+    record.update(hand=hand.name, object=args.object, fingers=[hand.finger_names[f] for f in fingers],
+                  q=list(map(float, q)))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "fig7.json", json.dumps(record, separators=(",", ":")) + "\n")
+    fig7.plot(record, out / "fig7.png")
+    print(fig7.format_table(record))
+    print(f"{record['seconds']:.1f} s; wrote {out / 'fig7.json'}, {out / 'fig7.png'}")
     return 0
 
 
@@ -548,7 +684,7 @@ def cmd_capacity(args) -> int:
     return 1 if bad else 0
 
 
-def _grasp_options(p):
+def _grasp_options(p, model_choices=("fpc", "soft"), model_default="fpc", formulation=True):
     p.add_argument("--hand", default="kanazawa_standin",
                    help="registry name (kanazawa_standin, shadow) or MJCF path")
     p.add_argument("--object", default="cylinder:r=0.038,h=0.025",
@@ -558,8 +694,9 @@ def _grasp_options(p):
                    "x,y,z[,qw,qx,qy,qz] (default: identity, the stand-in's convention)")
     p.add_argument("--fingers", help="comma-separated finger names (default: thumb,index,middle "
                    "for the stand-in, else all)")
-    p.add_argument("--model", choices=["fpc", "soft"], default="fpc")
-    p.add_argument("--formulation", choices=["uncertain", "conventional"], default="uncertain")
+    p.add_argument("--model", choices=list(model_choices), default=model_default)
+    if formulation:
+        p.add_argument("--formulation", choices=["uncertain", "conventional"], default="uncertain")
     p.add_argument("--load", type=float, default=1.0, help="load [N] (default 1)")
     p.add_argument("--gravity", default="0,-1,0", help="load direction (default 0,-1,0)")
     p.add_argument("--cm-box", default="0,0,0", help="CM uncertainty half-widths [m]")
@@ -620,6 +757,7 @@ def build_parser() -> argparse.ArgumentParser:
     _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png, "
                       "config.toml; the run's manifest and chunks)")
     p.add_argument("--top", type=int, default=10)
+    _simulate_options(p)
     p.set_defaults(func=cmd_rank, parser=p)
     p = sub.add_parser("search", help="posture search from candidates that are friction-"
                        "infeasible or cannot grasp (optax), re-verified by HiGHS",
@@ -636,7 +774,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimise-pose", action="store_true",
                    help="also search the object pose relative to the hand")
     p.add_argument("--sample", type=int, default=24, help="candidates drawn in search.png")
+    _simulate_options(p)
     p.set_defaults(func=cmd_search, parser=p)
+    p = sub.add_parser("simulate", help="simulated trials (MJX) of the proposed (29) and "
+                       "conventional (6) inputs at a posture: the paper's Fig. 7",
+                       allow_abbrev=False)
+    _grasp_options(p, model_choices=("fpc", "soft", "both"), model_default="both",
+                   formulation=False)
+    p.add_argument("--q", help="posture: comma-separated joint values (MJCF joint order)")
+    p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
+    p.add_argument("--trials", type=int, default=100, help="seeded trials per input setting "
+                   "(trial 0 unperturbed)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--engine", choices=["mjx", "c"], default="mjx",
+                   help="mjx (batched, default) or c (MuJoCo's C engine, one trial at a time)")
+    p.add_argument("--check-c", type=int, default=0,
+                   help="rerun the first N trials of every setting in MuJoCo C and report "
+                   "the group agreement")
+    p.add_argument("--scales", default="1.5,2,2.5",
+                   help="conventional scale factors simulated besides matched strength")
+    p.add_argument("--collide", choices=["fingertips", "all"], default="fingertips",
+                   help="hand geoms that touch the object (default: the fingertips)")
+    p.add_argument("--chunk-size", type=int, default=50, help="trials per MJX call")
+    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", default="experiments/results/fig7",
+                   help="output folder (fig7.json, fig7.png)")
+    p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
     p.add_argument("--load", action="store_true", help="scale the whole REWS (largest load)")

@@ -180,6 +180,26 @@ REGISTRY = {
 }
 
 
+MJCF_FILES = {"kanazawa_standin": CONFIG_HANDS / "kanazawa_standin.xml"}
+
+
+def mjcf_text(source) -> str:
+    """The MJCF text of a hand given by registry name or path, for scenes built
+    around it (jaxgrasp.simulate). Registry hands assembled at load time (the
+    Shadow hand gets its fingertip spheres through MjSpec) have no such file."""
+    if isinstance(source, str) and source in REGISTRY:
+        if source not in MJCF_FILES:
+            raise HandError("hand", f"{source!r} is assembled at load time and has no single MJCF "
+                            f"file to build a scene from; hands with one: {sorted(MJCF_FILES)} or "
+                            "an MJCF path")
+        return MJCF_FILES[source].read_text()
+    path = Path(source)
+    if not path.is_file():
+        raise HandError("hand", f"{source!r} is neither a known hand {sorted(REGISTRY)} "
+                        "nor an MJCF file")
+    return path.read_text()
+
+
 def _spec_from(source) -> tuple[str, mujoco.MjSpec]:
     """(name, spec) for a registry name or an MJCF path."""
     if isinstance(source, str) and source in REGISTRY:

@@ -887,9 +887,13 @@ def _mesh_asset(name: str, mesh: trimesh.Trimesh) -> ET.Element:
                       inertia="exact")
 
 
-def _geom_shape(obj: GraspObject, mesh_name: str) -> dict[str, str]:
+def _geom_shape(obj: GraspObject, mesh_name: str, sections: int) -> dict[str, str]:
     """The type/size attributes of the object's <geom>."""
     dims = np.asarray(obj.dims, dtype=float)
+    if obj.kind is ObjectKind.CYLINDER and sections == 0:
+        end = 0.5 * dims[1] * np.eye(3)[obj.axis]
+        return {"type": "cylinder", "size": _numbers(dims[:1]),
+                "fromto": _numbers(np.concatenate([-end, end]))}
     if obj.kind is ObjectKind.SPHERE:
         return {"type": "sphere", "size": _numbers(dims[:1])}
     if obj.kind is ObjectKind.BOX:
@@ -911,7 +915,10 @@ def to_mjcf(obj: GraspObject, name: str = "object", pos=(0.0, 0.0, 0.0),
 
     Spheres, boxes and capsules become MuJoCo geoms of those types. A
     cylinder becomes a convex prism mesh of `sections` sides with its vertices
-    on the cylinder (MJX's cylinder collisions are approximate); a mesh
+    on the cylinder (MJX's cylinder collisions are approximate), or with
+    sections=0 MuJoCo's cylinder primitive (the form MJX collides best: its
+    sphere-cylinder test is a distance-function optimisation, while a prism's
+    caps of more than 20 vertices are outside MJX's convex collider); a mesh
     becomes a mesh asset, vertices and faces inline (MuJoCo collides with its
     convex hull). Mass: `mass` [kg] if given, else `density` [kg/m^3] times
     the geom's volume. geom_attributes (e.g. {"friction": "0.5 0.005 0.0001"})
@@ -922,14 +929,14 @@ def to_mjcf(obj: GraspObject, name: str = "object", pos=(0.0, 0.0, 0.0),
     _positive("density", density)
     mesh_name = f"{name}_mesh"
     assets = []
-    if obj.kind in (ObjectKind.CYLINDER, ObjectKind.MESH):
+    if obj.kind is ObjectKind.MESH or (obj.kind is ObjectKind.CYLINDER and sections):
         assets.append(_mesh_asset(mesh_name, to_trimesh(obj, sections)))
     body = ET.Element("body", name=name, pos=_numbers(pos), quat=_numbers(quat))
     if freejoint:
         ET.SubElement(body, "freejoint", name=f"{name}_joint")
     inertial = ({"mass": repr(float(mass))} if mass is not None
                 else {"density": repr(float(density))})
-    ET.SubElement(body, "geom", name=f"{name}_geom", **_geom_shape(obj, mesh_name), **inertial,
+    ET.SubElement(body, "geom", name=f"{name}_geom", **_geom_shape(obj, mesh_name, sections), **inertial,
                   **(geom_attributes or {}))
     return MJCFFragments(asset="\n".join(ET.tostring(a, encoding="unicode") for a in assets),
                          body=ET.tostring(body, encoding="unicode"))

@@ -1,13 +1,10 @@
-"""Simulated grasp trials (issue 7, in progress): the hand MJCF, the object, a table,
-the compliance controller (1) with the desired posture of (30), close - hold -
-lift - hold, and outcome groups A-D as in the paper's Fig. 7. MuJoCo's C engine
-for now; the batched MJX path is not built yet (with the 64-sided prism MJX warns
-about cap faces of more than 20 vertices and lets the object fall through the
-table; with a 16-sided prism it holds the object but its fingertip forces are
-lopsided, and the C engine drops that prism too: see the closing note of the
-session that added this module). `sections` sets the prism's sides.
+"""Simulated grasp trials (issue 7): the hand MJCF, the object, a table, the
+compliance controller (1) with the desired posture of (30), close - settle - lift -
+hold, and outcome groups A-D as in the paper's Fig. 7; batched in MuJoCo MJX
+(vmapped over trials, in chunks) and, for checking, the same model and inputs in
+MuJoCo's C engine (mj_step).
 
-Scene (`scene_xml`):
+Scene (`scene_xml`, compiled once by `build_scene`):
   * the hand MJCF inside a body `lift` on a vertical slide joint (along the
     paper's -y gravity) driven by a stiff position actuator: lifting through a
     joint, not by teleporting a mocap body, so that MuJoCo sees the fingertip
@@ -16,17 +13,41 @@ Scene (`scene_xml`):
   * every hand body with gravcomp="1": the planned torques J^T E gamma are the
     controller's, and link weights (about 0.02 N m on the stand-in's flexion
     joints, a quarter of the Table II torques) would otherwise eat into them;
-  * the object as a free body (cylinders as 64-sided convex prisms,
-    objects.to_mjcf) of mass load / g with its CM displaced by `cm_offset`,
-    friction mu_s (and mu_m for the soft finger's torsional friction, condim
-    4; condim 3 for FPC), contact solref (0.002, 1) (two timesteps) and the
-    elliptic cone with impratio 10 (stiff, non-creeping friction);
-  * a table under the object that collides with the object only.
+  * the object as a free body of mass load / g, a cylinder as a convex prism of
+    SECTIONS = 256 sides (vertices on the cylinder: the side normals are within
+    0.7 deg of the radial one and the surface within 3 um of it). Why a prism of
+    256: MJX's sphere-prism collision is exact for the prism (face-based), while
+    its sphere-cylinder primitive is a distance-function optimisation that, at
+    the Table II contacts, was 0.17 mm off in distance and 6 deg off in normal
+    (a third of the friction angle); a 64-sided prism's normals are up to 2.8 deg
+    off and lost 7 % of the planned force. MJX reduces cap faces of more than 20
+    vertices (a warning, silenced here); caps touch only the table;
+  * friction mu_s (and mu_m for the soft finger's torsional friction, condim
+    4; condim 3 for FPC), contact solref (0.002, 1) (a time constant of two
+    1 ms timesteps: stiff enough that the few-millimetre virtual spring of (30)
+    is not eaten by penetration; with the default 0.02 the prototype's forces
+    were about 60 % of the plan) and the elliptic cone with impratio 10 (no
+    creep under the pyramidal cone's softer friction); Newton solver (MuJoCo's
+    and MJX's default);
+  * a table plane under the object that collides with the object only;
+  * collide="fingertips" (the default): only the fingertip geoms (named
+    fingertip*, else all geoms of the fingertip bodies) touch the object, as
+    the analysis assumes, and this is 6x faster in MJX on a CPU than "all"
+    (every hand geom against the prism).
 
 Controller: position actuators of gain K (the hand's kp) and force range
-tau_max; the set point ramps from the grasp posture q to q_d = q + K^-1 J^T E
-gamma* (30) over `close_s`, is held, then the lift joint rises by `lift_m`
-over `lift_s`, and everything holds for `hold_s`.
+tau_max; the hand starts open (`start_postures`: backed off from the grasp
+posture q along the closing direction until every fingertip is `approach_m`
+= 4 mm away, more than P_max, so a displaced object never starts inside a
+fingertip), the set point ramps to q_d = q + K^-1 J^T E gamma* (30) over
+`close_s`, is held, then the lift joint rises by `lift_m` over `lift_s`, and
+everything holds for `hold_s`.
+
+Trials (`TrialInputs`, `draw_trials`): per trial the posture and desired
+posture, the object's offset in the table plane relative to the hand (a
+contact-position error, up to P_max), its weight (within the REWS load) and its
+CM offset (within the CM box); applied to the compiled model (mass, inertia, CM)
+and the initial state, so one compiled model serves every trial.
 
 Outcome (`classify`), from the object's height change dy relative to the lift
 and its tilt (the angle between its axis and the world y axis):
@@ -34,12 +55,18 @@ and its tilt (the angle between its axis and the world y axis):
   B  lifted, but at the end tilted >= 5 deg or slipped to between 0.2 and 0.5 lift;
   C  lifted, then dropped (below 0.2 lift at the end);
   D  never lifted (dy stayed below 0.5 lift).
+A trial whose state is not finite gets status "unstable" and no group.
+
+MJX against C: the same compiled model and inputs; MJX's JAX path has no noslip
+(not used here) and reduces the prism caps (table contact only); the outcome
+agreement is measured by experiments/fig7_mjx.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import re
+import warnings
 
 import mujoco
 import numpy as np
@@ -48,11 +75,16 @@ from . import objects
 
 GRAVITY = 9.81
 TILT_DEG = 5.0
+SECTIONS = 256
+COLLIDE = ("fingertips", "all")
+ENGINES = ("mjx", "c")
 
 
 @dataclasses.dataclass(frozen=True)
 class Schedule:
-    """Timings [s] and lift height [m] of a trial; MuJoCo timestep [s]."""
+    """Timings [s] and lift height [m] of a trial; MuJoCo timestep [s]; the
+    fingertips' clearance [m] at the start (`start_postures`: more than P_max, so
+    that a displaced object does not start inside a fingertip)."""
 
     close_s: float = 0.3
     settle_s: float = 0.2
@@ -60,14 +92,18 @@ class Schedule:
     hold_s: float = 0.5
     lift_m: float = 0.03
     timestep: float = 0.001
+    approach_m: float = 0.004
 
 
 def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = 1.0, mu_s: float = 0.3,
               mu_m: float = 0.1, cm_offset=(0.0, 0.0, 0.0), object_offset=(0.0, 0.0, 0.0),
-              timestep: float = 0.001, sections: int = objects.PRISM_SECTIONS) -> str:
+              timestep: float = 0.001, sections: int = SECTIONS,
+              object_pose=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) -> str:
     """The trial scene (module docstring) from a hand MJCF text whose world frame is
     the object frame (as the stand-in's is). object_offset [m]: the object's
-    position error relative to the hand (a contact-position error)."""
+    position error relative to the hand (a contact-position error; `build_scene`
+    sets it per trial instead). object_pose: (position, quaternion w,x,y,z) of the
+    object frame in the hand's MJCF frame (identity for the stand-in)."""
     if model not in ("fpc", "soft"):
         raise ValueError(f"model: expected 'fpc' or 'soft', got {model!r}")
     if not load > 0:
@@ -77,7 +113,8 @@ def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = 1.0, mu_s: f
     inner = re.sub(r"<body ", '<body gravcomp="1" ', hand_xml[start:end])
     condim = "3" if model == "fpc" else "4"
     fragments = objects.to_mjcf(
-        obj, name="object", pos=tuple(object_offset), mass=load / GRAVITY, sections=sections,
+        obj, name="object", pos=tuple(map(float, np.add(object_pose[0], object_offset))),
+        quat=tuple(map(float, object_pose[1])), mass=load / GRAVITY, sections=sections,
         geom_attributes={"friction": f"{mu_s} {mu_m if model == 'soft' else 0.0} 0.0001",
                          "condim": condim, "solref": "0.002 1", "priority": "1",
                          "contype": "5", "conaffinity": "7"})
@@ -85,12 +122,14 @@ def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = 1.0, mu_s: f
     if any(cm_offset):
         # The CM moves in the object frame: an explicit inertial at the offset
         # (with an inertial element, MuJoCo ignores the geom's mass).
-        inertia = _inertia_of(fragments, load / GRAVITY)
-        body = body.replace("<geom ", f'<inertial pos="{_numbers(cm_offset)}" '
-                            f'mass="{load / GRAVITY!r}" diaginertia="{_numbers(inertia)}"/><geom ', 1)
-    bottom = _lowest_point(obj) + object_offset[1]
-    table = (f'<body name="table" pos="0 {bottom - 0.01!r} 0"><geom name="table" type="box" '
-             'size="0.15 0.01 0.15" contype="4" conaffinity="4" rgba="0.3 0.5 0.3 1"/></body>')
+        ipos, iquat, inertia = _inertia_of(fragments, load / GRAVITY)
+        body = body.replace("<geom ", f'<inertial pos="{_numbers(ipos + np.asarray(cm_offset))}" '
+                            f'quat="{_numbers(iquat)}" mass="{load / GRAVITY!r}" '
+                            f'diaginertia="{_numbers(inertia)}"/><geom ', 1)
+    bottom = float(_lowest_point(obj, object_pose) + object_offset[1])
+    table = (f'<body name="table" pos="0 {bottom!r} 0"><geom name="table" type="plane" '
+             'zaxis="0 1 0" size="0.15 0.15 0.01" contype="4" conaffinity="4" '
+             'rgba="0.3 0.5 0.3 1"/></body>')
     lift = ('<body name="lift" gravcomp="1"><joint name="lift" type="slide" axis="0 1 0" '
             'damping="20"/><geom type="sphere" size="0.001" mass="0.5" contype="0" '
             f'conaffinity="0"/>{inner}</body>')
@@ -107,93 +146,118 @@ def _numbers(values) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def _lowest_point(obj) -> float:
-    mesh = objects.to_trimesh(obj)
-    return float(np.asarray(mesh.vertices)[:, 1].min())
+def _lowest_point(obj, pose) -> float:
+    """The lowest y [m] of the object at its pose (its prism's vertices)."""
+    from .contacts import quat_to_matrix
+
+    rot = np.asarray(quat_to_matrix(np.asarray(pose[1], float)))
+    vertices = np.asarray(objects.to_trimesh(obj).vertices) @ rot.T + np.asarray(pose[0])
+    return float(vertices[:, 1].min())
 
 
 def _inertia_of(fragments, mass: float):
-    spec = mujoco.MjModel.from_xml_string(
+    """(CM, principal-frame quaternion, principal inertia) of the object body at `mass`."""
+    m = mujoco.MjModel.from_xml_string(
         f"<mujoco><asset>{fragments.asset}</asset><worldbody>{fragments.body}</worldbody></mujoco>")
-    return spec.body_inertia[1] * mass / spec.body_mass[1]
+    return m.body_ipos[1].copy(), m.body_iquat[1].copy(), m.body_inertia[1] * mass / m.body_mass[1]
 
 
 @dataclasses.dataclass(frozen=True)
-class Trial:
-    """One simulated trial: the object's height above its start [m] over time,
-    its final tilt [deg], the fingertip contact normal forces [N] at the end of
-    the settle phase (before the lift), and the outcome group."""
+class Scene:
+    """A compiled trial scene (`build_scene`) and the indices the trials need."""
 
-    time: np.ndarray
-    height: np.ndarray
-    tilt_deg: float
-    hold_normal_forces: dict
-    group: str
-
-
-def classify(height: np.ndarray, tilt_deg: float, lift_m: float) -> str:
-    """Outcome group A-D (module docstring) from the height history and final tilt."""
-    reached = np.max(height) >= 0.5 * lift_m
-    final = height[-1]
-    if not reached:
-        return "D"
-    if final < 0.2 * lift_m:
-        return "C"
-    if final < 0.5 * lift_m or tilt_deg >= TILT_DEG:
-        return "B"
-    return "A"
+    xml: str
+    model: mujoco.MjModel
+    contact_model: str
+    load: float
+    joint_qpos: np.ndarray        # (n,) qpos addresses of the hand joints, in joint_names order
+    actuators: np.ndarray         # (n,) their position actuators
+    lift_actuator: int
+    object_body: int
+    object_qpos: int              # qpos address of the object's free joint position
+    object_geom: int
+    fingertip_bodies: tuple       # body names whose normal forces are reported
+    fingertip_body_ids: np.ndarray
+    base_ipos: np.ndarray         # the object's CM and inertia at the nominal load
+    base_inertia: np.ndarray
 
 
-def run_trial(xml: str, joint_names, q, q_desired, schedule: Schedule = Schedule(),
-              fingertip_bodies=()) -> Trial:
-    """Simulate one trial with MuJoCo's C engine (mj_step)."""
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    address = np.array([model.joint(n).qposadr[0] for n in joint_names])
-    actuators = np.array([model.actuator(n).id for n in joint_names])
-    lift_act = model.actuator("lift").id
-    data.qpos[address] = q
-    mujoco.mj_forward(model, data)
-    obj = model.body("object").id
-    y0 = data.xpos[obj][1]
-    axis0 = data.xmat[obj].reshape(3, 3)[:, 1].copy()
-    s = schedule
-    t_lift = s.close_s + s.settle_s
-    total = t_lift + s.lift_s + s.hold_s
-    times, heights, forces = [], [], {}
-    while data.time < total - 1e-12:
-        t = data.time
-        a = min(t / s.close_s, 1.0)
-        data.ctrl[actuators] = q + a * (np.asarray(q_desired) - q)
-        data.ctrl[lift_act] = s.lift_m * min(max(t - t_lift, 0.0) / s.lift_s, 1.0)
-        mujoco.mj_step(model, data)
-        times.append(data.time)
-        heights.append(data.xpos[obj][1] - y0)
-        if not forces and data.time >= t_lift - 0.5 * s.timestep:
-            forces = contact_normal_forces(model, data, obj, fingertip_bodies)
-    axis = data.xmat[obj].reshape(3, 3)[:, 1]
-    tilt = float(np.degrees(np.arccos(np.clip(axis @ axis0, -1.0, 1.0))))
-    heights = np.array(heights)
-    return Trial(time=np.array(times), height=heights, tilt_deg=tilt, hold_normal_forces=forces,
-                 group=classify(heights, tilt, s.lift_m))
+def build_scene(hand_xml: str, obj, joint_names, fingertip_bodies, *, model: str = "fpc",
+                load: float = 1.0, mu_s: float = 0.3, mu_m: float = 0.1, timestep: float = 0.001,
+                sections: int = SECTIONS, collide: str = "fingertips",
+                object_pose=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) -> Scene:
+    """Compile the scene of `scene_xml` once; trials then set the object's offset,
+    weight and CM on it (`TrialInputs`). fingertip_bodies: the hand's fingertip
+    body names (Hand.tip_body names), whose contact normal forces are reported."""
+    if collide not in COLLIDE:
+        raise ValueError(f"collide: expected one of {COLLIDE}, got {collide!r}")
+    xml = scene_xml(hand_xml, obj, model=model, load=load, mu_s=mu_s, mu_m=mu_m,
+                    timestep=timestep, sections=sections, object_pose=object_pose)
+    m = mujoco.MjModel.from_xml_string(xml)
+    missing = [n for n in joint_names if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) < 0
+               or mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) < 0]
+    if missing:
+        raise ValueError(f"joint_names: {missing} need a joint and a position actuator of that "
+                         "name in the hand MJCF")
+    tips = np.array([m.body(b).id for b in fingertip_bodies])
+    obj_body = m.body("object").id
+    if collide == "fingertips":
+        hand_geoms = np.flatnonzero(~np.isin(m.geom_bodyid, [obj_body, m.body("table").id])
+                                    & (m.geom_contype | m.geom_conaffinity).astype(bool))
+        keep = [g for g in hand_geoms if m.geom_bodyid[g] in tips
+                and (m.geom(g).name.startswith("fingertip")
+                     or not any(m.geom(h).name.startswith("fingertip") for h in hand_geoms
+                                if m.geom_bodyid[h] == m.geom_bodyid[g]))]
+        for g in set(hand_geoms) - set(keep):
+            m.geom_contype[g] = 0
+            m.geom_conaffinity[g] = 0
+    return Scene(xml=xml, model=m, contact_model=model, load=float(load),
+                 joint_qpos=np.array([m.joint(n).qposadr[0] for n in joint_names]),
+                 actuators=np.array([m.actuator(n).id for n in joint_names]),
+                 lift_actuator=m.actuator("lift").id, object_body=obj_body,
+                 object_qpos=int(m.jnt_qposadr[m.body_jntadr[obj_body]]),
+                 object_geom=m.geom("object_geom").id, fingertip_bodies=tuple(fingertip_bodies),
+                 fingertip_body_ids=tips, base_ipos=m.body_ipos[obj_body].copy(),
+                 base_inertia=m.body_inertia[obj_body].copy())
 
 
-def contact_normal_forces(model, data, body: int, others=()) -> dict:
-    """Summed contact normal force [N] on `body` per touching body name (those in
-    `others`, or all)."""
-    out = {}
-    for i in range(data.ncon):
-        contact = data.contact[i]
-        b1, b2 = model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]
-        if body not in (b1, b2):
-            continue
-        name = model.body(b2 if b1 == body else b1).name
-        if others and name not in others:
-            continue
-        wrench = np.zeros(6)
-        mujoco.mj_contactForce(model, data, i, wrench)
-        out[name] = out.get(name, 0.0) + float(wrench[0])
-    return out
+@dataclasses.dataclass(frozen=True)
+class TrialInputs:
+    """Per-trial inputs, each with a leading trial axis: q, q_desired (B, n) [rad];
+    object_offset (B, 3) [m] in the table plane (y = 0), relative to the hand;
+    weight (B,) [N]; cm_offset (B, 3) [m] in the object frame."""
+
+    q: np.ndarray
+    q_desired: np.ndarray
+    object_offset: np.ndarray
+    weight: np.ndarray
+    cm_offset: np.ndarray
+
+    def __post_init__(self):
+        q = np.asarray(self.q, float)
+        batch = q.shape[0] if q.ndim == 2 else None
+        for name, shape in (("q", (batch, None)), ("q_desired", q.shape),
+                            ("object_offset", (batch, 3)), ("weight", (batch,)),
+                            ("cm_offset", (batch, 3))):
+            value = np.asarray(getattr(self, name), float)
+            if batch is None or value.ndim != len(shape) or any(
+                    want is not None and got != want for got, want in zip(value.shape, shape)):
+                raise ValueError(f"{name}: expected shape {tuple('B' if w is None else w for w in shape)}"
+                                 f" with B trials, got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"{name}: expected finite numbers")
+            object.__setattr__(self, name, value)
+        if np.any(self.object_offset[:, 1] != 0.0):
+            raise ValueError("object_offset: expected offsets in the table plane (y = 0)")
+        if not np.all(self.weight > 0):
+            raise ValueError("weight: expected positive weights [N]")
+
+    def __len__(self):
+        return self.q.shape[0]
+
+    def take(self, index) -> "TrialInputs":
+        return TrialInputs(*(np.asarray(getattr(self, f.name))[index]
+                             for f in dataclasses.fields(self)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,19 +280,299 @@ class Perturbation:
         return offset, weight, cm
 
 
-def run_trials(hand_xml: str, obj, joint_names, q, q_desired, n: int, seed: int, *,
-               model: str = "fpc", load: float = 1.0, perturbation: Perturbation = Perturbation(),
-               schedule: Schedule = Schedule(), mu_s: float = 0.3, mu_m: float = 0.1) -> list[dict]:
-    """n seeded trials (trial 0 unperturbed); one record per trial with its group."""
+def draw_trials(q, q_desired, n: int, seed: int, load: float = 1.0,
+                perturbation: Perturbation = Perturbation()) -> TrialInputs:
+    """n seeded trials of one grasp (q, q_desired), trial 0 unperturbed."""
     rng = np.random.default_rng(seed)
+    draws = [((0.0, 0.0, 0.0), 1.0, (0.0, 0.0, 0.0))] + [perturbation.draw(rng)
+                                                          for _ in range(n - 1)]
+    offset, fraction, cm = (np.array(v, float) for v in zip(*draws[:n]))
+    return TrialInputs(q=np.tile(q, (n, 1)), q_desired=np.tile(q_desired, (n, 1)),
+                       object_offset=offset, weight=load * fraction, cm_offset=cm)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcomes:
+    """Per trial: the object's height above its start [m] after every step (B, T),
+    its final tilt [deg], the fingertip contact normal forces [N] at the end of the
+    settle phase (B, fingertips), the status ("simulated" or "unstable": a state
+    that is not finite) and the group (A-D, None when unstable)."""
+
+    time: np.ndarray
+    height: np.ndarray
+    tilt_deg: np.ndarray
+    normal_forces: np.ndarray
+    status: list
+    group: list
+    engine: str
+
+    def counts(self) -> dict:
+        """Trials per group A-D (and "unstable")."""
+        out = {g: self.group.count(g) for g in "ABCD"}
+        out["unstable"] = self.status.count("unstable")
+        return out
+
+    def records(self, inputs: TrialInputs, fingertip_bodies=()) -> list[dict]:
+        """JSON-ready record per trial (no NaN: unstable trials carry None)."""
+        rows = []
+        for i in range(len(self.group)):
+            ok = self.status[i] == "simulated"
+            rows.append({
+                "trial": i, "engine": self.engine, "status": self.status[i], "group": self.group[i],
+                "object_offset_m": inputs.object_offset[i].tolist(),
+                "weight_N": float(inputs.weight[i]), "cm_offset_m": inputs.cm_offset[i].tolist(),
+                "final_height_m": float(self.height[i, -1]) if ok else None,
+                "tilt_deg": float(self.tilt_deg[i]) if ok else None,
+                "normal_forces_N": dict(zip(fingertip_bodies, self.normal_forces[i].tolist()))
+                if ok else None})
+        return rows
+
+
+def classify(height: np.ndarray, tilt_deg: float, lift_m: float) -> str:
+    """Outcome group A-D (module docstring) from the height history and final tilt."""
+    reached = np.max(height) >= 0.5 * lift_m
+    final = height[-1]
+    if not reached:
+        return "D"
+    if final < 0.2 * lift_m:
+        return "C"
+    if final < 0.5 * lift_m or tilt_deg >= TILT_DEG:
+        return "B"
+    return "A"
+
+
+def _steps(schedule: Schedule) -> tuple[int, int]:
+    """(steps in a trial, steps until the lift starts)."""
+    s = schedule
+    return (int(round((s.close_s + s.settle_s + s.lift_s + s.hold_s) / s.timestep)),
+            int(round((s.close_s + s.settle_s) / s.timestep)))
+
+
+def _set_points(schedule: Schedule, t, q_start, q_desired, xp=np):
+    """The controller's joint set points and lift height at time t: a ramp from the
+    open start posture to q_d over close_s, then the lift (module docstring)."""
+    s = schedule
+    a = xp.minimum(t / s.close_s, 1.0)
+    lift = s.lift_m * xp.clip((t - s.close_s - s.settle_s) / s.lift_s, 0.0, 1.0)
+    return q_start + a * (q_desired - q_start), lift
+
+
+def _tip_points(scene: Scene, data) -> np.ndarray:
+    """(fingertips, 3) fingertip centres (fingertip geoms, else the tip bodies)."""
+    m = scene.model
     out = []
-    for i in range(n):
-        offset, weight, cm = ((0.0, 0.0, 0.0), 1.0, (0.0, 0.0, 0.0)) if i == 0 else \
-            perturbation.draw(rng)
-        xml = scene_xml(hand_xml, obj, model=model, load=load * weight, mu_s=mu_s, mu_m=mu_m,
-                        cm_offset=cm, object_offset=offset, timestep=schedule.timestep)
-        trial = run_trial(xml, joint_names, q, q_desired, schedule)
-        out.append({"trial": i, "group": trial.group, "object_offset_m": list(offset),
-                    "weight_N": load * weight, "cm_offset_m": list(cm),
-                    "final_height_m": float(trial.height[-1]), "tilt_deg": trial.tilt_deg})
+    for body in scene.fingertip_body_ids:
+        geoms = [g for g in np.flatnonzero(m.geom_bodyid == body)
+                 if m.geom(g).name.startswith("fingertip")]
+        out.append(data.geom_xpos[geoms[0]] if geoms else data.xpos[body])
+    return np.array(out)
+
+
+def start_postures(scene: Scene, q, q_desired, clearance: float) -> np.ndarray:
+    """(B, n) open start postures q - s (q_d - q): backed off along the closing
+    direction until every fingertip centre has moved at least `clearance` [m]
+    (s <= 10, within the joint ranges); q itself where q_d = q (no closing)."""
+    m = scene.model
+    data = mujoco.MjData(m)
+    joints = np.array([np.flatnonzero(m.jnt_qposadr == a)[0] for a in scene.joint_qpos])
+    lower, upper = m.jnt_range[joints, 0], m.jnt_range[joints, 1]
+    limited = m.jnt_limited[joints].astype(bool)
+    out = []
+    for qi, qdi in zip(np.atleast_2d(q), np.atleast_2d(q_desired)):
+        def tips(posture):
+            data.qpos[scene.joint_qpos] = posture
+            mujoco.mj_kinematics(m, data)
+            return _tip_points(scene, data)
+
+        step = qi - qdi
+        moved = np.linalg.norm(tips(qi + step) - tips(qi), axis=1).min()
+        scale = min(clearance / moved, 10.0) if moved > 1e-9 else 0.0
+        start = qi + scale * step
+        out.append(np.where(limited, np.clip(start, lower, upper), start))
+    return np.array(out)
+
+
+TRIAL_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_invweight0", "dof_invweight0")
+
+
+def trial_model(scene: Scene, weight: float, cm_offset) -> mujoco.MjModel:
+    """A copy of the scene's model with the object's weight [N] (mass and inertia
+    scaled from the nominal load) and CM offset [m] (object frame), and the
+    constants derived from masses recomputed (mj_setConst: the constraint
+    regularisation depends on them)."""
+    import copy
+
+    m = copy.copy(scene.model)
+    body = scene.object_body
+    m.body_mass[body] = weight / GRAVITY
+    m.body_inertia[body] = scene.base_inertia * (weight / scene.load)
+    m.body_ipos[body] = scene.base_ipos + np.asarray(cm_offset)
+    mujoco.mj_setConst(m, mujoco.MjData(m))
+    return m
+
+
+def _outcomes(scene, schedule, heights, axes, forces, engine) -> Outcomes:
+    heights, axes, forces = (np.asarray(a, float) for a in (heights, axes, forces))
+    tilt = np.degrees(np.arccos(np.clip(axes[:, 1], -1.0, 1.0)))
+    finite = np.isfinite(heights).all(1) & np.isfinite(tilt) & np.isfinite(forces).all(1)
+    status = ["simulated" if f else "unstable" for f in finite]
+    group = [classify(h, t, schedule.lift_m) if f else None
+             for h, t, f in zip(heights, tilt, finite)]
+    n, _ = _steps(schedule)
+    return Outcomes(time=schedule.timestep * np.arange(1, n + 1), height=heights, tilt_deg=tilt,
+                    normal_forces=forces, status=status, group=group, engine=engine)
+
+
+def simulate(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
+             engine: str = "mjx", chunk_size: int = 64, progress=None) -> Outcomes:
+    """Run the trials: engine "mjx" (vmapped over `chunk_size` trials at a time,
+    the last chunk padded so every chunk shares one compilation) or "c"
+    (mujoco.mj_step, one trial at a time). progress: a callable given the number
+    of trials finished, or None."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
+    if engine == "c":
+        return _simulate_c(scene, inputs, schedule, progress)
+    return _simulate_mjx(scene, inputs, schedule, chunk_size, progress)
+
+
+def _simulate_c(scene, inputs, schedule, progress) -> Outcomes:
+    body = scene.object_body
+    n, n_lift = _steps(schedule)
+    heights, axes, forces = [], [], []
+    starts = start_postures(scene, inputs.q, inputs.q_desired, schedule.approach_m)
+    for i in range(len(inputs)):
+        m = trial_model(scene, inputs.weight[i], inputs.cm_offset[i])
+        data = mujoco.MjData(m)
+        data.qpos[scene.joint_qpos] = starts[i]
+        data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
+        mujoco.mj_forward(m, data)
+        y0 = data.xpos[body][1]
+        height = np.empty(n)
+        force = np.full(len(scene.fingertip_bodies), np.nan)
+        for k in range(n):
+            ctrl, lift = _set_points(schedule, k * schedule.timestep, starts[i],
+                                     inputs.q_desired[i])
+            data.ctrl[scene.actuators] = ctrl
+            data.ctrl[scene.lift_actuator] = lift
+            mujoco.mj_step(m, data)
+            height[k] = data.xpos[body][1] - y0
+            if k + 1 == n_lift:
+                force = _fingertip_forces_c(scene, m, data)
+        if any(data.warning[w].number for w in _DIVERGED):
+            height[:] = np.nan  # MuJoCo reset a diverged state: not a result
+        heights.append(height)
+        axes.append(data.xmat[body].reshape(3, 3)[:, 1].copy())
+        forces.append(force)
+        if progress:
+            progress(1)
+    return _outcomes(scene, schedule, heights, axes, forces, "c")
+
+
+_DIVERGED = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+             mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+def _fingertip_forces_c(scene, m, data) -> np.ndarray:
+    """Summed contact normal force [N] between the object and each fingertip body."""
+    out = np.zeros(len(scene.fingertip_bodies))
+    wrench = np.zeros(6)
+    for i in range(data.ncon):
+        contact = data.contact[i]
+        geoms = (contact.geom1, contact.geom2)
+        if scene.object_geom not in geoms:
+            continue
+        other = m.geom_bodyid[geoms[1] if geoms[0] == scene.object_geom else geoms[0]]
+        where = np.flatnonzero(scene.fingertip_body_ids == other)
+        if where.size:
+            mujoco.mj_contactForce(m, data, i, wrench)
+            out[where[0]] += wrench[0]
     return out
+
+
+def _mjx_model(scene: Scene):
+    from mujoco import mjx
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*coplanar face with more than")
+        return mjx.put_model(scene.model)
+
+
+def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset, fields):
+    """One trial in MJX (vmapped by `_simulate_mjx`): (height per step, final
+    object y axis, fingertip normal forces at the lift)."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    body = scene.object_body
+    mx = mx.replace(**fields)  # this trial's object (trial_model)
+    data = mjx.make_data(mx)
+    qpos = data.qpos.at[scene.joint_qpos].set(q_start)
+    qpos = qpos.at[scene.object_qpos:scene.object_qpos + 3].add(offset)
+    data = mjx.forward(mx, data.replace(qpos=qpos))
+    # mjx.step may return wider integer fields (x64): match them for the scan carry.
+    shapes = jax.eval_shape(mjx.step, mx, data)
+    data = jax.tree.map(lambda x, s: x.astype(s.dtype), data, shapes)
+    y0 = data.xpos[body, 1]
+    n, n_lift = _steps(schedule)
+    tips = jnp.asarray(scene.fingertip_body_ids)
+    geom_body = jnp.asarray(scene.model.geom_bodyid)
+
+    def tip_forces(d):
+        contact = d._impl.contact
+        g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
+        other = jnp.where(g1 == scene.object_geom, g2, g1)
+        touches = ((g1 == scene.object_geom) | (g2 == scene.object_geom)) & (contact.efc_address >= 0)
+        normal = jnp.where(touches, d._impl.efc_force[jnp.maximum(contact.efc_address, 0)], 0.0)
+        return jnp.sum(jnp.where(geom_body[other][None, :] == tips[:, None], normal[None, :], 0.0),
+                       axis=1)
+
+    def step(carry, k):
+        d, forces = carry
+        ctrl, lift = _set_points(schedule, k * schedule.timestep, q_start, q_desired, jnp)
+        d = mjx.step(mx, d.replace(ctrl=d.ctrl.at[scene.actuators].set(ctrl)
+                                   .at[scene.lift_actuator].set(lift)))
+        forces = jnp.where(k + 1 == n_lift, tip_forces(d), forces)
+        return (d, forces), d.xpos[body, 1] - y0
+
+    forces0 = jnp.zeros(len(scene.fingertip_bodies), data.qpos.dtype)
+    (data, forces), height = jax.lax.scan(step, (data, forces0), jnp.arange(n))
+    return height, data.xmat[body][:, 1], forces
+
+
+_MJX_RUNNERS: dict = {}
+
+
+def _mjx_runner(scene: Scene, schedule: Schedule):
+    """The jitted, vmapped trial of a scene (cached per scene and schedule)."""
+    import functools
+
+    import jax
+
+    key = (id(scene), schedule)
+    if key not in _MJX_RUNNERS:
+        mx = _mjx_model(scene)
+        trial = functools.partial(_trial_mjx, mx, scene, schedule)
+        _MJX_RUNNERS[key] = (scene, jax.jit(jax.vmap(trial)))
+    return _MJX_RUNNERS[key][1]
+
+
+def _simulate_mjx(scene, inputs, schedule, chunk_size, progress) -> Outcomes:
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size}")
+    run = _mjx_runner(scene, schedule)
+    starts = start_postures(scene, inputs.q, inputs.q_desired, schedule.approach_m)
+    parts = []
+    for start in range(0, len(inputs), chunk_size):
+        index = np.arange(start, min(start + chunk_size, len(inputs)))
+        padded = np.concatenate([index, np.full(chunk_size - index.size, index[0])])
+        chunk = inputs.take(padded)
+        models = [trial_model(scene, w, c) for w, c in zip(chunk.weight, chunk.cm_offset)]
+        fields = {f: np.stack([getattr(mi, f) for mi in models]) for f in TRIAL_FIELDS}
+        out = run(starts[padded], chunk.q_desired, chunk.object_offset, fields)
+        parts.append([np.asarray(a)[:index.size] for a in out])
+        if progress:
+            progress(index.size)
+    heights, axes, forces = (np.concatenate(p) for p in zip(*parts))
+    return _outcomes(scene, schedule, heights, axes, forces, "mjx")

@@ -1,58 +1,98 @@
-"""Simulated trials (MuJoCo C): ample internal force holds (A), none drops (D), the
-unperturbed forces are the planned ones, and trials repeat exactly with a seed."""
+"""Simulated trials: ample internal force holds (A), none drops (D), the unperturbed
+forces are the planned ones, MJX agrees with MuJoCo's C engine on the same model
+and inputs, per-trial model edits equal a scene compiled with them, and trials
+repeat exactly with a seed."""
 
+import json
 from pathlib import Path
 
-import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
-from jaxgrasp import contacts, simulate, table2
-from jaxgrasp.solve import solve
+from jaxgrasp import fig7, simulate, table2
 
 HAND_XML = (Path(__file__).resolve().parent.parent / "configs" / "hands" /
             "kanazawa_standin.xml").read_text()
 TIPS = ("thumb_distal", "index_distal", "middle_distal")
+# A short trial for MJX on the CPU: 0.5 s of 1 ms steps.
+SHORT = simulate.Schedule(close_s=0.1, settle_s=0.1, lift_s=0.2, hold_s=0.1, lift_m=0.02)
 
 
 @pytest.fixture(scope="module")
 def grasp():
     hand, obj = table2.standin_hand(), table2.cylinder()
     q = np.asarray(hand.mj.key("table2").qpos)
-    touch = contacts.posture_contacts(hand, jnp.asarray(q), obj, (0, 1, 2), "fpc")
-    solution = solve(contacts.grasp_problem(touch.contacts, hand, load=1.0))
-    normal = np.sum(np.asarray(solution.readout.internal_wrenches)[:, :3]
-                    * np.asarray(touch.contacts.normal), axis=1)
-    return hand, obj, q, np.asarray(solution.readout.desired_posture_offset), normal
+    planned = fig7.plan(hand, obj, q, (0, 1, 2), {"model": "fpc", "load": 1.0}, "uncertain")
+    scene = simulate.build_scene(HAND_XML, obj, hand.joint_names, TIPS)
+    return hand, obj, q, planned, scene
+
+
+def _one(q, q_desired):
+    return simulate.TrialInputs(q=q[None], q_desired=q_desired[None], object_offset=np.zeros((1, 3)),
+                                weight=np.ones(1), cm_offset=np.zeros((1, 3)))
 
 
 def test_proposed_inputs_lift_with_the_planned_forces(grasp):
-    hand, obj, q, offset, normal = grasp
-    trial = simulate.run_trial(simulate.scene_xml(HAND_XML, obj), hand.joint_names, q, q + offset,
-                               fingertip_bodies=TIPS)
-    assert trial.group == "A"
-    assert trial.height[-1] > 0.9 * simulate.Schedule().lift_m and trial.tilt_deg < 5.0
-    simulated = np.array([trial.hold_normal_forces[t] for t in TIPS])
-    np.testing.assert_allclose(simulated, normal, rtol=0.10)  # within 10 % of (29)'s plan
+    _, _, q, planned, scene = grasp
+    out = simulate.simulate(scene, _one(q, q + planned.offset), engine="c")
+    assert out.group == ["A"] and out.status == ["simulated"]
+    assert out.height[0, -1] > 0.9 * simulate.Schedule().lift_m and out.tilt_deg[0] < 5.0
+    np.testing.assert_allclose(out.normal_forces[0], planned.normal, rtol=0.10)  # (29)'s plan
 
 
 def test_no_internal_force_never_lifts(grasp):
-    hand, obj, q, _, _ = grasp
-    trial = simulate.run_trial(simulate.scene_xml(HAND_XML, obj), hand.joint_names, q, q)
-    assert trial.group == "D" and abs(trial.height[-1]) < 1e-3
+    _, _, q, _, scene = grasp
+    out = simulate.simulate(scene, _one(q, q), engine="c")
+    assert out.group == ["D"] and abs(out.height[0, -1]) < 1e-3
+
+
+def test_mjx_agrees_with_the_c_engine_and_repeats(grasp):
+    _, _, q, planned, scene = grasp
+    inputs = simulate.TrialInputs(
+        q=np.stack([q, q, q]), q_desired=np.stack([q + planned.offset, q, q + planned.offset]),
+        object_offset=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, 0.0, -0.001]]),
+        weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
+                                                             [0.003, 0.0, 0.0]], float))
+    c = simulate.simulate(scene, inputs, SHORT, engine="c")
+    mjx = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2)  # 2 chunks
+    assert c.group[:2] == ["A", "D"] and mjx.group == c.group
+    np.testing.assert_allclose(mjx.height, c.height, atol=2e-4)
+    np.testing.assert_allclose(mjx.normal_forces, c.normal_forces, rtol=0.02, atol=1e-3)
+    again = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2)
+    np.testing.assert_array_equal(again.height, mjx.height)
+
+
+def test_trial_edits_equal_a_scene_compiled_with_them(grasp):
+    _, obj, q, _, scene = grasp
+    offset, cm, weight = np.array([0.001, 0.0, -0.002]), np.array([0.002, 0.0, -0.001]), 0.7
+    compiled = mujoco.MjModel.from_xml_string(simulate.scene_xml(
+        HAND_XML, obj, load=weight, cm_offset=tuple(cm), object_offset=tuple(offset)))
+    body = compiled.body("object")
+    edited = simulate.trial_model(scene, weight, cm)
+    assert body.mass[0] == pytest.approx(0.7 / simulate.GRAVITY)
+    for field in simulate.TRIAL_FIELDS:  # mass, inertia, CM and the derived constants
+        np.testing.assert_allclose(getattr(edited, field), getattr(compiled, field), rtol=1e-9,
+                                   atol=1e-12, err_msg=field)
+    np.testing.assert_allclose(body.pos, offset, atol=1e-12)
+    nominal = scene.model.qpos0[scene.object_qpos:scene.object_qpos + 3]
+    np.testing.assert_allclose(compiled.qpos0[scene.object_qpos:scene.object_qpos + 3],
+                               nominal + offset, atol=1e-12)
 
 
 def test_trials_repeat_with_the_seed(grasp):
-    hand, obj, q, offset, _ = grasp
-    first = simulate.run_trials(HAND_XML, obj, hand.joint_names, q, q + offset, 3, seed=7)
-    again = simulate.run_trials(HAND_XML, obj, hand.joint_names, q, q + offset, 3, seed=7)
-    assert first == again
-    other = simulate.run_trials(HAND_XML, obj, hand.joint_names, q, q + offset, 3, seed=8)
-    assert first[1]["object_offset_m"] != other[1]["object_offset_m"]
-    assert first[0]["object_offset_m"] == [0.0, 0.0, 0.0]  # trial 0 is unperturbed
-    for row in first[1:]:
-        assert np.hypot(row["object_offset_m"][0], row["object_offset_m"][2]) <= 0.003
-        assert 0.5 <= row["weight_N"] <= 1.0
+    _, _, q, planned, scene = grasp
+    first = simulate.draw_trials(q, q + planned.offset, 4, seed=7)
+    again = simulate.draw_trials(q, q + planned.offset, 4, seed=7)
+    other = simulate.draw_trials(q, q + planned.offset, 4, seed=8)
+    np.testing.assert_array_equal(first.object_offset, again.object_offset)
+    assert not np.array_equal(first.object_offset[1:], other.object_offset[1:])
+    assert np.all(first.object_offset[0] == 0) and first.weight[0] == 1.0  # trial 0 unperturbed
+    assert np.all(np.hypot(first.object_offset[:, 0], first.object_offset[:, 2]) <= 0.003)
+    assert np.all((first.weight >= 0.5) & (first.weight <= 1.0))
+    a = simulate.simulate(scene, first.take([0, 1]), SHORT, engine="c")
+    b = simulate.simulate(scene, again.take([0, 1]), SHORT, engine="c")
+    np.testing.assert_array_equal(a.height, b.height)
 
 
 @pytest.mark.parametrize("height, tilt, group", [
@@ -62,16 +102,40 @@ def test_classify(height, tilt, group):
     assert simulate.classify(np.array(height), tilt, 0.03) == group
 
 
-def test_scene_mass_cm_and_offset(grasp):
-    import mujoco
-
-    _, obj, _, _, _ = grasp
-    xml = simulate.scene_xml(HAND_XML, obj, load=0.7, cm_offset=(0.002, 0.0, -0.001),
-                             object_offset=(0.001, 0.0, 0.0))
-    m = mujoco.MjModel.from_xml_string(xml)
-    body = m.body("object")
-    assert body.mass[0] == pytest.approx(0.7 / simulate.GRAVITY)
-    np.testing.assert_allclose(body.ipos, [0.002, 0.0, -0.001], atol=1e-12)
-    np.testing.assert_allclose(body.pos, [0.001, 0.0, 0.0], atol=1e-12)
+def test_bad_trial_inputs_name_the_field(grasp):
+    _, _, q, _, _ = grasp
+    good = dict(q=q[None], q_desired=q[None], object_offset=np.zeros((1, 3)), weight=np.ones(1),
+                cm_offset=np.zeros((1, 3)))
+    for field, value, message in (("q_desired", np.zeros((1, 3)), "q_desired: expected shape"),
+                                  ("object_offset", np.array([[0.0, 0.001, 0.0]]), "table plane"),
+                                  ("weight", np.zeros(1), "weight: expected positive"),
+                                  ("cm_offset", np.full((1, 3), np.nan), "cm_offset: expected "
+                                   "finite")):
+        with pytest.raises(ValueError, match=message):
+            simulate.TrialInputs(**{**good, field: value})
     with pytest.raises(ValueError, match="model"):
-        simulate.scene_xml(HAND_XML, obj, model="rigid")
+        simulate.scene_xml(HAND_XML, table2.cylinder(), model="rigid")
+    with pytest.raises(ValueError, match="engine"):
+        simulate.simulate(grasp[4], simulate.TrialInputs(**good), engine="bullet")
+
+
+def test_simulate_command_writes_counts_and_chart(tmp_path, capsys):
+    from jaxgrasp.cli import main
+
+    assert main(["simulate", "--keyframe", "table2", "--model", "fpc", "--trials", "3",
+                 "--engine", "c", "--scales", "2", "--quiet", "--out", str(tmp_path)]) == 0
+    record = json.loads((tmp_path / "fig7.json").read_text())
+    settings = record["models"]["fpc"]["settings"]
+    assert [s["inputs"].split(" (")[0] for s in settings][:2] == ["proposed", "conventional"]
+    assert len(settings) == 4  # proposed, conventional, matched strength, x 2
+    for s in settings:
+        assert sum(s["counts"][g] for g in "ABCD") + s["counts"]["unstable"] == 3
+        assert [t["group"] for t in s["trials"]].count("A") == s["counts"]["A"]
+    assert settings[0]["trials"][0]["group"] == "A"   # unperturbed proposed inputs hold
+    assert settings[1]["trials"][0]["group"] == "D"   # conventional: on the friction limit
+    assert (tmp_path / "fig7.png").read_bytes()[:4] == b"\x89PNG"
+    assert "proposed (29)" in capsys.readouterr().out
+    assert main(["simulate", "--keyframe", "table2", "--trials", "0", "--out", str(tmp_path)]) == 2
+    assert "--trials: expected a positive integer" in capsys.readouterr().err
+    assert main(["simulate", "--hand", "shadow", "--q", "0", "--out", str(tmp_path)]) == 2
+    assert "--hand" in capsys.readouterr().err

@@ -1,0 +1,40 @@
+"""The paper's Fig. 7 experiment in MuJoCo MJX (issue 7), checked against MuJoCo C.
+
+    python experiments/fig7_mjx.py [--trials 100] [--seed 0] [--check-c 100]
+        [--chunk-size 50] [--engine mjx|c] [--out experiments/results/fig7]
+
+The Table II grasp of the stand-in (1 N, P_max = 3 mm), FPC and soft finger:
+proposed (29), conventional (6), conventional at matched strength and scaled by
+1.5 / 2 / 2.5 (jaxgrasp.fig7). Every setting runs --trials seeded trials in
+MJX (vmapped, in chunks); the first --check-c of them are rerun in MuJoCo C
+and the group agreement is reported. Writes fig7.json and fig7.png under --out
+and prints the table. The same as `jaxgrasp simulate --keyframe table2`.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--trials", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--check-c", type=int, default=100)
+    parser.add_argument("--chunk-size", type=int, default=50)
+    parser.add_argument("--engine", choices=["mjx", "c"], default="mjx")
+    parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "fig7"))
+    args = parser.parse_args()
+    from jaxgrasp import cli
+
+    argv = ["simulate", "--keyframe", "table2", "--trials", str(args.trials), "--seed",
+            str(args.seed), "--check-c", str(args.check_c), "--chunk-size", str(args.chunk_size),
+            "--engine", args.engine, "--out", args.out]
+    return cli.main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,205 @@
+"""The paper's Fig. 7 in simulation: how often a grasp lifts (outcome groups A-D)
+with the proposed inputs of (29) and the conventional ones of (6).
+
+For one posture on one object (the paper: the Table II grasp, 1 N, P_max = 3 mm)
+and each contact model, `run` plans both inputs (the desired posture offset of
+(30) from gamma*), then simulates seeded trials (`jaxgrasp.simulate`: trial 0
+unperturbed, the others with the object displaced up to P_max, its weight within
+the REWS load and its CM within the CM box) of:
+  * the proposed inputs (29) and the conventional inputs (6), as in the paper;
+  * "matched strength": the conventional offset scaled so that its total planned
+    normal force equals the proposed one's, and a sweep of conventional scale
+    factors (default 1.5, 2, 2.5), which separate what the direction of the
+    uncertainty-aware forces buys from squeezing harder (at Table II the
+    conventional forces sit exactly on the friction limit and fail unperturbed).
+The offset of (30) is linear in gamma, so scaling it scales the planned forces.
+It also reports the unperturbed trial's fingertip normal forces (before the
+lift, the object on the table) beside the planned internal ones, and, where
+asked, how often MuJoCo's C engine gives the same group on the same trials.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import contacts as contacts_lib
+from . import simulate
+from .solve import solve
+from .types import Status
+
+SCALES = (1.5, 2.0, 2.5)
+MODELS = ("fpc", "soft")
+GROUPS = "ABCD"
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """The planned inputs of one formulation: status, rho*, the desired posture
+    offset of (30) (None unless solved) and the planned internal normal forces."""
+
+    formulation: str
+    status: Status
+    rho: float | None
+    offset: np.ndarray | None
+    normal: np.ndarray | None
+
+
+def plan(hand, obj, q, fingers, settings: dict, formulation: str, solver=None,
+         object_pose=contacts_lib.IDENTITY) -> Plan:
+    """Solve (29) or (6) at posture q; the offset q_d - q of (30) and the normal
+    components of the internal contact forces E gamma*."""
+    touch = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"],
+                                          object_pose=object_pose)
+    problem = contacts_lib.grasp_problem(touch.contacts, hand,
+                                         **{**settings, "formulation": formulation},
+                                         with_stiffness=True)
+    solution = solve(problem, solver=solver)
+    status = solution.statuses[0]
+    if status not in (Status.GRASPABLE, Status.CANNOT_GRASP):
+        return Plan(formulation, status, None, None, None)
+    internal = np.asarray(solution.readout.internal_wrenches)[:, :3]
+    normal = np.sum(internal * np.asarray(touch.contacts.normal), axis=1)
+    return Plan(formulation, status, float(solution.rho),
+                np.asarray(solution.readout.desired_posture_offset), normal)
+
+
+def input_settings(proposed: Plan, conventional: Plan, scales=SCALES) -> list[tuple]:
+    """(label, plan, scale) of every simulated input: proposed, conventional,
+    matched strength, and the conventional scale sweep (only solved plans)."""
+    runs = []
+    if proposed.offset is not None:
+        runs.append(("proposed (29)", proposed, 1.0))
+    if conventional.offset is not None:
+        runs.append(("conventional (6)", conventional, 1.0))
+        if proposed.offset is not None:
+            matched = float(proposed.normal.sum() / conventional.normal.sum())
+            runs.append((f"conventional x {matched:.2f} (matched strength)", conventional, matched))
+        runs += [(f"conventional x {s:g}", conventional, float(s)) for s in scales]
+    return runs
+
+
+def agreement(first: simulate.Outcomes, second: simulate.Outcomes) -> dict:
+    """How often two engines give the same group on the same trials."""
+    same = [a == b for a, b in zip(first.group, second.group)]
+    return {"trials": len(same), "same_group": int(sum(same)),
+            "fraction": float(np.mean(same)) if same else None,
+            "pairs": {f"{a}->{b}": int(sum(1 for x, y in zip(first.group, second.group)
+                                          if (x, y) == (a, b)))
+                      for a in GROUPS for b in GROUPS
+                      if any((x, y) == (a, b) for x, y in zip(first.group, second.group))}}
+
+
+def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, trials: int = 100,
+        seed: int = 0, engine: str = "mjx", check_c: int = 0, scales=SCALES,
+        schedule: simulate.Schedule = simulate.Schedule(), chunk_size: int = 50,
+        collide: str = "fingertips", solver=None, progress=None,
+        object_pose=contacts_lib.IDENTITY) -> dict:
+    """The Fig. 7 record (module docstring) for one posture: per model, the plans,
+    then per input setting the group counts and per-trial records; the unperturbed
+    forces against the plan; with check_c > 0 the first check_c trials of every
+    setting rerun in MuJoCo C and the group agreement. settings: keyword
+    arguments of contacts.grasp_problem (its `model` is replaced per model)."""
+    if tuple(settings.get("gravity", (0.0, -1.0, 0.0))) != (0.0, -1.0, 0.0):
+        raise ValueError("gravity: the simulated scene lifts against -y; expected 0,-1,0")
+    perturbation = simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
+                                         cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
+    load = settings.get("load", 1.0)
+    tips = tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
+    out = {"engine": engine, "trials_per_setting": trials, "seed": seed, "load_N": load,
+           "p_max_m": perturbation.p_max, "cm_box_m": list(perturbation.cm_box),
+           "schedule": dataclasses.asdict(schedule), "collide": collide,
+           "groups": "A lifted, tilt < 5 deg; B lifted, tilted or slipped; C lifted then "
+                     "dropped; D never lifted (jaxgrasp/simulate.py)",
+           "fingertip_bodies": list(tips), "models": {}}
+    start = time.perf_counter()
+    for model in models:
+        model_settings = {**settings, "model": model}
+        proposed = plan(hand, obj, q, fingers, model_settings, "uncertain", solver, object_pose)
+        conventional = plan(hand, obj, q, fingers, model_settings, "conventional", solver,
+                            object_pose)
+        scene = simulate.build_scene(hand_xml, obj, hand.joint_names, tips, model=model, load=load,
+                                     mu_s=settings.get("mu_s", 0.3), mu_m=settings.get("mu_m", 0.1),
+                                     timestep=schedule.timestep, collide=collide,
+                                     object_pose=(np.asarray(object_pose.position),
+                                                  np.asarray(object_pose.quat)))
+        entry = {"plans": {p.formulation: {"status": p.status.label, "rho": p.rho,
+                                           "saturated": p.rho is not None and p.rho > 1.0,
+                                           "planned_normal_N": None if p.normal is None
+                                           else p.normal.tolist()}
+                           for p in (proposed, conventional)}, "settings": []}
+        for label, chosen, scale in input_settings(proposed, conventional, scales):
+            inputs = simulate.draw_trials(q, np.asarray(q) + scale * chosen.offset, trials, seed,
+                                          load, perturbation)
+            outcomes = simulate.simulate(scene, inputs, schedule, engine=engine,
+                                         chunk_size=chunk_size, progress=progress)
+            setting = {"inputs": label, "formulation": chosen.formulation, "scale": scale,
+                       "counts": outcomes.counts(),
+                       "unperturbed": {"planned_normal_N": (scale * chosen.normal).tolist(),
+                                       "simulated_normal_N": outcomes.normal_forces[0].tolist(),
+                                       "ratio": (outcomes.normal_forces[0]
+                                                 / (scale * chosen.normal)).tolist()},
+                       "trials": outcomes.records(inputs, tips)}
+            if check_c:
+                subset = inputs.take(np.arange(min(check_c, trials)))
+                c = simulate.simulate(scene, subset, schedule, engine="c")
+                mine = simulate.Outcomes(**{**dataclasses.asdict(outcomes),
+                                            "group": outcomes.group[:len(subset)],
+                                            "status": outcomes.status[:len(subset)]})
+                setting["c_engine"] = {"counts": c.counts(), **agreement(mine, c)}
+            entry["settings"].append(setting)
+        out["models"][model] = entry
+    out["seconds"] = time.perf_counter() - start
+    return out
+
+
+def format_table(record: dict) -> str:
+    """The group counts per model and input setting, the unperturbed forces
+    against the plan, and the C-engine agreement, as text."""
+    lines = [f"Fig. 7 in simulation ({record['engine']}, {record['trials_per_setting']} trials per "
+             f"setting, {record['load_N']} N, object displaced up to {1e3 * record['p_max_m']:g} mm)"]
+    for model, entry in record["models"].items():
+        for formulation, p in entry["plans"].items():
+            rho = "n/a" if p["rho"] is None else f"{p['rho']:.4f}"
+            lines.append(f"{model:5s} plan {formulation:13s} {p['status']:20s} rho* {rho}"
+                         + (" (torques saturate: rho* > 1)" if p["saturated"] else ""))
+        for s in entry["settings"]:
+            counts = " ".join(f"{g} {s['counts'][g]:3d}" for g in GROUPS)
+            extra = ""
+            if "c_engine" in s:
+                c = s["c_engine"]
+                extra = f"  | C engine same group {c['same_group']}/{c['trials']}"
+            ratio = np.round(s["unperturbed"]["ratio"], 3).tolist()
+            lines.append(f"{model:5s} {s['inputs']:42s} {counts}  unstable {s['counts']['unstable']}"
+                         f"  forces/plan {ratio}{extra}")
+    return "\n".join(lines)
+
+
+def plot(record: dict, path) -> None:
+    """Stacked bars of groups A-D per input setting, one panel per model (like Fig. 7)."""
+    from .plot import plt
+
+    models = list(record["models"])
+    fig, axes = plt.subplots(1, len(models), figsize=(5.5 * len(models), 4.2), sharey=True,
+                             squeeze=False)
+    colors = {"A": "tab:green", "B": "tab:olive", "C": "tab:orange", "D": "tab:red"}
+    for ax, model in zip(axes[0], models):
+        rows = record["models"][model]["settings"]
+        bottom = np.zeros(len(rows))
+        for g in GROUPS:
+            values = np.array([r["counts"][g] for r in rows])
+            ax.bar(range(len(rows)), values, bottom=bottom, color=colors[g], label=g)
+            bottom += values
+        ax.set_xticks(range(len(rows)), [r["inputs"].replace(" (", "\n(") for r in rows],
+                      rotation=30, ha="right", fontsize=7)
+        ax.set_title({"fpc": "Frictional point contact", "soft": "Soft finger"}[model], fontsize=10)
+    axes[0][0].set_ylabel(f"trials (of {record['trials_per_setting']})")
+    axes[0][-1].legend(title="group", fontsize=8)
+    fig.suptitle(f"Fig. 7 in simulation ({record['engine']}, {record['load_N']} N, object "
+                 f"displaced up to {1e3 * record['p_max_m']:g} mm)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,85 @@
+"""Simulated checks of the grasps that survive ranking or search (`--simulate` of
+`jaxgrasp rank` and `jaxgrasp search`).
+
+For every selected record (a posture q of the given fingers), the inputs of (29)
+are planned at q (the desired posture of (30), `fig7.plan`), then `trials`
+seeded trials (trial 0 unperturbed; the others with the object displaced up to
+P_max, its weight within the load and its CM within the CM box; the same draws
+for every grasp, so grasps are compared on equal trials) run through one batched
+`simulate.simulate` call. Each record gets a "simulation" entry: the plan's
+status, the unperturbed trial's group, the counts A-D, and the fraction lifted
+(A + B); records not selected get None.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import contacts as contacts_lib
+from . import fig7, simulate
+
+
+def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], selected, *,
+          trials: int = 10, seed: int = 0, engine: str = "mjx", chunk_size: int = 50,
+          collide: str = "fingertips", solver=None, object_pose=contacts_lib.IDENTITY,
+          schedule: simulate.Schedule = simulate.Schedule(), progress=None) -> list[dict]:
+    """rows with a "simulation" entry each (module docstring); `selected`: the
+    positions in rows to simulate."""
+    settings = {**settings, "formulation": "uncertain"}
+    tips = tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
+    perturbation = simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
+                                         cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
+    load = settings.get("load", 1.0)
+    chosen, plans, batches = [], [], []
+    for i, row in enumerate(rows):
+        if i not in selected:
+            continue
+        q = np.asarray(row["q"], float)
+        p = fig7.plan(hand, obj, q, fingers, settings, "uncertain", solver, object_pose)
+        chosen.append(i)
+        plans.append(p)
+        if p.offset is not None:
+            batches.append(simulate.draw_trials(q, q + p.offset, trials, seed, load, perturbation))
+    out = [{**row, "simulation": None} for row in rows]
+    if not chosen:
+        return out
+    outcomes = None
+    if batches:
+        scene = simulate.build_scene(hand_xml, obj, hand.joint_names, tips,
+                                     model=settings["model"], load=load,
+                                     mu_s=settings.get("mu_s", 0.3),
+                                     mu_m=settings.get("mu_m", 0.1), timestep=schedule.timestep,
+                                     collide=collide,
+                                     object_pose=(np.asarray(object_pose.position),
+                                                  np.asarray(object_pose.quat)))
+        inputs = simulate.TrialInputs(*(np.concatenate([getattr(b, f) for b in batches])
+                                        for f in ("q", "q_desired", "object_offset", "weight",
+                                                  "cm_offset")))
+        outcomes = simulate.simulate(scene, inputs, schedule, engine=engine,
+                                     chunk_size=chunk_size, progress=progress)
+    start = 0
+    for i, p in zip(chosen, plans):
+        entry = {"engine": engine, "trials": trials, "plan_status": p.status.label,
+                 "plan_rho": p.rho}
+        if p.offset is None:
+            entry.update(group=None, counts=None, lifted=None)
+        else:
+            groups = outcomes.group[start:start + trials]
+            status = outcomes.status[start:start + trials]
+            counts = {g: groups.count(g) for g in fig7.GROUPS}
+            counts["unstable"] = status.count("unstable")
+            entry.update(group=groups[0], counts=counts,
+                         lifted=(counts["A"] + counts["B"]) / trials)
+            start += trials
+        out[i]["simulation"] = entry
+    return out
+
+
+def summary(rows: list[dict]) -> dict:
+    """Counts over the simulated records: grasps, unperturbed groups, mean lifted."""
+    sims = [r["simulation"] for r in rows if r.get("simulation")]
+    planned = [s for s in sims if s["counts"] is not None]
+    return {"simulated": len(sims), "not_planned": len(sims) - len(planned),
+            "unperturbed_groups": {g: sum(1 for s in planned if s["group"] == g)
+                                   for g in fig7.GROUPS},
+            "mean_lifted": float(np.mean([s["lifted"] for s in planned])) if planned else None}
