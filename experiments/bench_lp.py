@@ -97,8 +97,9 @@ def mpax_solver(eps):
 
     def solve(lp):
         x, obj, it, term = batched(lp.c, lp.A, lp.b)
-        # MPAX's TerminationStatus: OPTIMAL = 2; map it to our OPTIMAL = 0.
-        status = jnp.where(term == 2, 0, 3)
+        # MPAX's TerminationStatus: OPTIMAL 2, PRIMAL_INFEASIBLE 3, DUAL_INFEASIBLE 4;
+        # ours (LPStatus): 0, 1, 2, and 3 for anything else (not converged).
+        status = jnp.select([term == 2, term == 3, term == 4], [0, 1, 2], 3)
         return _Result(objective=obj, status=status, iterations=it, polished=None)
 
     return solve

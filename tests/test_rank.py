@@ -54,6 +54,7 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
 
     # In chunks of 128: the same ranking as the in-memory one.
     assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "128",
+                 "--simulate", "--sim-top", "2", "--sim-trials", "2", "--sim-engine", "c",
                  "--out", str(tmp_path)]) == 0
     records = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert len(records) == 256
@@ -68,3 +69,20 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
             assert r["max_cm_mm"] == pytest.approx(expected, rel=1e-6)
     assert (tmp_path / "rank.png").read_bytes()[:4] == b"\x89PNG"
     assert "Spearman" in capsys.readouterr().out
+    # --simulate: the best two graspable survivors, planned again at their postures.
+    simulated = [r for r in records if r["simulation"] is not None]
+    best = [r for r in ranked if r["status"] == "graspable"][:2]
+    assert [r["index"] for r in simulated] == [r["index"] for r in best]
+    for r in simulated:
+        sim = r["simulation"]
+        assert sim["plan_rho"] == pytest.approx(r["rho_uncertain"], rel=1e-9)
+        assert sum(sim["counts"][g] for g in "ABCD") + sim["counts"]["unstable"] == 2
+        assert sim["group"] in "ABCD" and sim["lifted"] == (sim["counts"]["A"]
+                                                            + sim["counts"]["B"]) / 2
+    summary = json.loads((tmp_path / "rank_summary.json").read_text())
+    assert summary["simulation"]["simulated"] == 2
+    # Changing only the simulation options resumes the same sweep (no --restart needed).
+    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "128",
+                 "--out", str(tmp_path)]) == 0
+    again = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
+    assert all(r.get("simulation") is None for r in again)

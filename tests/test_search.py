@@ -137,6 +137,7 @@ def test_search_command_writes_records_summary_and_plot(tmp_path, capsys):
     from jaxgrasp.cli import main
 
     assert main(["search", "--n", "8", "--seed", "5", "--steps", "4", "--load", "1.8",
+                 "--simulate", "--sim-trials", "1", "--sim-engine", "c",
                  "--out", str(tmp_path)]) == 0
     rows = [json.loads(line) for line in (tmp_path / "search.jsonl").read_text().splitlines()]
     assert [r["index"] for r in rows] == list(range(8))
@@ -148,4 +149,11 @@ def test_search_command_writes_records_summary_and_plot(tmp_path, capsys):
     assert summary["searched"] == len(searched)
     assert summary["rescued"] == sum(bool(r["rescued"]) for r in searched)
     assert (tmp_path / "search.png").read_bytes()[:4] == b"\x89PNG"
+    # --simulate: exactly the rescued grasps carry a simulated outcome.
+    for r in rows:
+        assert (r["simulation"] is not None) == bool(r["rescued"])
+        if r["simulation"] is not None:
+            assert r["simulation"]["plan_rho"] == pytest.approx(r["rho"], rel=1e-9)
+            assert r["simulation"]["group"] in "ABCD"
+    assert summary["simulation"]["simulated"] == summary["rescued"]
     assert "searched" in capsys.readouterr().out

@@ -1,0 +1,338 @@
+"""The whole batch pipeline, stage by stage, raced against HiGHS, MPAX and the batched IPM.
+
+    python experiments/bench_pipeline.py [--sizes 1000 10000 100000 1000000]
+        [--cases fpc3 fpc4 soft3] [--chunk 262144] [--highs-sample 256]
+        [--mpax-max 100000] [--skip-mpax] [--tag ""]
+
+Postures: reachable candidate grasps of the stand-in hand on the Table II
+cylinder (`candidates.generate`, 3 fingers thumb/index/middle or 4 with the
+ring finger), each copied and perturbed by N(0, 0.003 rad) per joint, so every
+lane has its own contacts, Jacobians and LP. Per case and batch size B, after
+compilation (each timing is the second of two identical calls, ended by
+jax.block_until_ready; for B above --chunk the work runs in chunks and the
+times add up):
+
+  contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX)
+  G, E       grasp matrix, pseudo-inverse, null basis E
+  margins    the uncertainty margins (8)-(28)
+  LP         the whole collapsed LP (29) (includes G, E and margins)
+  solve      each LP solver on those LPs
+  gradient   d rho*/dq (envelope theorem through the LP value, batched)
+  end to end postures -> statuses and verified rho* (jaxgrasp.solve, with phase 1)
+
+Solvers, side by side in the same run: HiGHS one LP at a time on this
+machine's CPU (per-LP time from --highs-sample LPs), our PDHG in float64 and
+float32 (with polish), our batched interior-point method (float64), and MPAX's
+r2HPDHG vmapped (float64, eps 1e-6; up to --mpax-max LPs, its per-LP time is
+reported as measured). Accuracy: max |rho - rho_HiGHS| / max(1, |rho_HiGHS|)
+over the sample HiGHS solved, and the fraction of lanes whose LP status agrees.
+Peak device memory from the device's memory_stats (where it reports them).
+The floor: flops and bytes per PDHG iteration of the LP's shape, against the
+card's peak rates (KNOWN_CARDS). Writes experiments/results/bench_pipeline_<platform><tag>.json
+and prints a table.
+"""
+
+import argparse
+import json
+import pathlib
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxgrasp import candidates, contacts, margins, program, table2  # noqa: E402
+from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
+from jaxgrasp.lp.value import optimal_value  # noqa: E402
+from jaxgrasp.solve import solve  # noqa: E402
+from jaxgrasp.types import Status  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+from bench_lp import mpax_solver  # noqa: E402
+
+CASES = {"fpc3": ("fpc", (0, 1, 2)), "fpc4": ("fpc", (0, 1, 2, 3)), "soft3": ("soft", (0, 1, 2))}
+# Peak rates of cards (vendor data sheets): HBM bandwidth [B/s], FP64 and FP32 vector
+# (non-tensor-core) [flop/s].
+KNOWN_CARDS = {
+    "H100 80GB HBM3": {"bandwidth": 3.35e12, "fp64": 33.5e12, "fp32": 66.9e12},
+    "H100 PCIe": {"bandwidth": 2.0e12, "fp64": 25.6e12, "fp32": 51.2e12},
+    "H200": {"bandwidth": 4.8e12, "fp64": 33.5e12, "fp32": 66.9e12},
+}
+
+
+def card_peaks(device) -> dict | None:
+    name = getattr(device, "device_kind", str(device))
+    for key, peaks in KNOWN_CARDS.items():
+        if key in name:
+            return {"card": name, **peaks}
+    return None
+
+
+def base_postures(hand, obj, fingers, model, n=1024, seed=0):
+    """Postures of the candidates whose LP (29) is solvable (graspable or over the
+    torque limit) for these fingers, so that the benchmark LPs are mostly feasible."""
+    result = candidates.generate(hand, obj, fingers, n, {"model": model}, seed=seed)
+    solved = np.isin(np.asarray(result.solution.status), [Status.GRASPABLE, Status.CANNOT_GRASP])
+    q = np.asarray(result.q)[solved]
+    if not len(q):
+        raise SystemExit(f"no solvable candidate for fingers {fingers}")
+    return q
+
+
+def postures(base, size, noise, seed=1):
+    rng = np.random.default_rng(seed)
+    return base[np.arange(size) % len(base)] + rng.normal(0.0, noise, (size, base.shape[1]))
+
+
+def timed(fn, *args):
+    """(output, seconds of the second call): compile and warm up, then time."""
+    jax.block_until_ready(fn(*args))
+    start = time.perf_counter()
+    out = fn(*args)
+    jax.block_until_ready(out)
+    return out, time.perf_counter() - start
+
+
+def chunked(fn, q, chunk):
+    """fn over q in chunks of `chunk` rows (one compiled shape): (outputs, seconds)."""
+    outs, seconds = [], 0.0
+    for start in range(0, len(q), chunk):
+        part = q[start:start + chunk]
+        pad = chunk - len(part) if len(q) > chunk else 0
+        if pad:
+            part = np.concatenate([part, np.repeat(part[-1:], pad, 0)])
+        out, s = timed(fn, jnp.asarray(part))
+        outs.append(jax.tree_util.tree_map(lambda a: a[:len(part) - pad], out))
+        seconds += s
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs), seconds
+
+
+def peak_memory(device):
+    try:
+        stats = device.memory_stats() or {}
+    except Exception:  # noqa: BLE001 - CPU devices report none
+        return None
+    return stats.get("peak_bytes_in_use")
+
+
+def floor(lp_shape, iterations, peaks, dtype_bytes):
+    """Flops and bytes of one PDHG iteration of one LP (m x n) and the LPs/s floor.
+
+    An iteration is A x and A^T y (2 m n multiply-adds each) plus O(m + n) vector
+    work (projections, the Halpern average: about 10 (m + n) flops); it reads A
+    twice when A does not stay on chip (2 m n words) and the vectors (about
+    6 (m + n) words)."""
+    m, n = lp_shape
+    flops = 4 * m * n + 10 * (m + n)
+    words = 2 * m * n + 6 * (m + n)
+    out = {"flops_per_iteration": flops, "bytes_per_iteration": words * dtype_bytes,
+           "iterations_median": iterations,
+           "flops_per_solve": flops * iterations, "bytes_per_solve": words * dtype_bytes * iterations}
+    if peaks:
+        key = "fp64" if dtype_bytes == 8 else "fp32"
+        out["lps_per_s_compute_floor"] = peaks[key] / out["flops_per_solve"]
+        out["lps_per_s_memory_floor"] = peaks["bandwidth"] / out["bytes_per_solve"]
+    return out
+
+
+def accuracy(solution, reference, sample):
+    ref_ok = np.asarray(reference.status) == 0
+    rho = np.asarray(solution.objective, float)[:sample]
+    ref = np.asarray(reference.objective, float)
+    err = np.abs(rho - ref) / np.maximum(1.0, np.abs(ref))
+    agree = np.mean(np.asarray(solution.status)[:sample] == np.asarray(reference.status))
+    return (float(np.nanmax(np.where(ref_ok, err, 0.0))) if ref_ok.any() else None,
+            float(agree))
+
+
+def run_case(name, hand, obj, sizes, args, rows, save, device):
+    model, fingers = CASES[name]
+    base = base_postures(hand, obj, fingers, model)
+    settings = {"model": model}
+
+    @jax.jit
+    def contacts_of(q):
+        return jax.vmap(lambda qi: contacts.posture_contacts(hand, qi, obj, fingers, model)
+                        .contacts)(q)
+
+    def problem_of(c):
+        return contacts.grasp_problem(c, hand, batch=c.position.shape[0], **settings)
+
+    ge = jax.jit(jax.vmap(program.grasp_terms))
+    margin = jax.jit(jax.vmap(lambda p: margins.compute_margins(p, program.grasp_terms(p)[0])))
+    assemble = jax.jit(jax.vmap(program.build_program))
+
+    def lp_of(q):
+        return assemble(problem_of(contacts_of(q))).lp
+
+    ipm = IPM()
+
+    @jax.jit
+    def gradient(q):
+        def rho(qi):
+            c = contacts.posture_contacts(hand, qi, obj, fingers, model).contacts
+            return optimal_value(program.build_program(contacts.grasp_problem(c, hand, **settings,
+                                                                              with_stiffness=False)).lp, ipm)
+        return jax.vmap(jax.grad(rho))(q)
+
+    solvers = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", ipm)]
+    for size in sizes:
+        q = postures(base, size, args.noise)
+        chunk = min(size, args.chunk)
+        row = {"case": name, "model": model, "contacts": len(fingers), "batch": size,
+               "chunk": chunk, "stages_s": {}, "solvers": []}
+        c, row["stages_s"]["contacts"] = chunked(contacts_of, q, chunk)
+        problem = problem_of(c)
+        sub = jax.tree_util.tree_map(lambda a: a[:chunk], problem)
+        _, t = timed(ge, sub)
+        row["stages_s"]["G, E"] = t * size / chunk
+        _, t = timed(margin, sub)
+        row["stages_s"]["margins (with G+)"] = t * size / chunk
+        lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, q, chunk)
+        row["stages_s"]["LP (with G, E, margins)"] -= row["stages_s"]["contacts"]
+        row["lp_shape"] = list(lp.A.shape[1:])
+        sample = min(size, args.highs_sample)
+        head = jax.tree_util.tree_map(lambda a: np.asarray(a[:sample]), lp)
+        start = time.perf_counter()
+        reference = HiGHS().solve(head)
+        highs_per_lp = (time.perf_counter() - start) / sample
+        row["solvers"].append({"solver": "highs (CPU, one LP at a time)",
+                               "time_per_lp_s": highs_per_lp, "lps_per_s": 1.0 / highs_per_lp,
+                               "max_rel_error": 0.0, "status_agreement": 1.0,
+                               "measured_on": sample})
+        candidates_solvers = list(solvers)
+        if not args.skip_mpax and size <= args.mpax_max:
+            candidates_solvers.append(("mpax r2HPDHG f64 eps 1e-6 (vmap)", None))
+        for label, solver in candidates_solvers:
+            fn = mpax_solver(1e-6) if solver is None else solver.solve
+            solution, seconds = _solve_chunked(fn, lp, chunk)
+            err, agree = accuracy(solution, reference, sample)
+            iterations = np.asarray(solution.iterations)
+            entry = {"solver": label, "time_per_lp_s": seconds / size, "lps_per_s": size / seconds,
+                     "max_rel_error": err, "status_agreement": agree,
+                     "iterations_median": float(np.median(iterations)),
+                     "iterations_max": int(iterations.max()), "x_highs": highs_per_lp * size / seconds}
+            if label.startswith("pdhg"):
+                entry["floor"] = floor(row["lp_shape"], float(np.median(iterations)),
+                                       card_peaks(device), 8 if "f64" in label else 4)
+            row["solvers"].append(entry)
+            print(f"{name} B={size:>8} {label:34s} {size / seconds:12.0f} LPs/s  err {err}  "
+                  f"status {agree:.3f}", flush=True)
+        grad_q = q[:min(chunk, args.gradient_max)]
+        _, t = timed(gradient, jnp.asarray(grad_q))
+        row["stages_s"]["gradient d rho/dq (IPM, per posture x B)"] = t * size / len(grad_q)
+        fastest = min((s for s in row["solvers"] if s["solver"].startswith(("pdhg", "ipm"))
+                       and (s["max_rel_error"] or 0) <= 1e-6 and s["status_agreement"] == 1.0),
+                      key=lambda s: s["time_per_lp_s"], default=None)
+        if fastest is not None:
+            solver = dict(solvers)[fastest["solver"]]
+
+            def whole(qc):
+                return solve(problem_of(contacts_of(qc)), solver=solver)
+
+            seconds = 0.0
+            statuses = []
+            for start in range(0, size, chunk):
+                part, real = _pad(jnp.asarray(q), start, chunk, size)
+                if start == 0:
+                    whole(part)  # compile
+                t0 = time.perf_counter()
+                out = whole(part)
+                statuses.append(np.asarray(out.status)[:real])
+                seconds += time.perf_counter() - t0
+            row["end_to_end"] = {"solver": fastest["solver"], "seconds": seconds,
+                                 "postures_per_s": size / seconds,
+                                 "statuses": {int(k): int(v) for k, v in zip(
+                                     *np.unique(np.concatenate(statuses), return_counts=True))}}
+        row["peak_memory_bytes"] = peak_memory(device)
+        rows.append(row)
+        save()
+        print(format_row(row), flush=True)
+
+
+def _pad(tree, start, chunk, size):
+    """Rows start:start+chunk of every leaf, the last chunk padded by repeating its
+    last row (one compiled shape); and the number of real rows."""
+    real = min(chunk, size - start)
+
+    def take(a):
+        part = a[start:start + real]
+        return part if real == chunk else jnp.concatenate(
+            [part, jnp.repeat(part[-1:], chunk - real, axis=0)])
+    return jax.tree_util.tree_map(take, tree), real
+
+
+def _solve_chunked(fn, lp, chunk):
+    size = lp.c.shape[0]
+    outs, seconds = [], 0.0
+    for start in range(0, size, chunk):
+        part, real = _pad(lp, start, chunk, size)
+        out, s = timed(fn, part) if start == 0 else _once(fn, part)
+        outs.append((out, real))
+        seconds += s
+    merged = type("Merged", (), {})()
+    for key in ("objective", "status", "iterations"):
+        setattr(merged, key, np.concatenate([np.asarray(getattr(o, key))[:r] for o, r in outs]))
+    return merged, seconds
+
+
+def _once(fn, part):
+    start = time.perf_counter()
+    out = fn(part)
+    jax.block_until_ready(out.objective)
+    return out, time.perf_counter() - start
+
+
+def format_row(row) -> str:
+    lines = [f"{row['case']} B={row['batch']} LP {row['lp_shape']} peak memory "
+             f"{row['peak_memory_bytes']}"]
+    for stage, seconds in row["stages_s"].items():
+        lines.append(f"  {stage:44s} {seconds:10.4f} s  {row['batch'] / max(seconds, 1e-12):14.0f} /s")
+    for s in row["solvers"]:
+        err = "-" if s["max_rel_error"] is None else f"{s['max_rel_error']:.1e}"
+        lines.append(f"  {s['solver']:44s} {s['lps_per_s']:14.0f} LPs/s  x HiGHS "
+                     f"{s.get('x_highs', 1.0):8.1f}  err {err}  status {s['status_agreement']:.3f}")
+    if "end_to_end" in row:
+        e = row["end_to_end"]
+        lines.append(f"  end to end ({e['solver']}) {e['seconds']:.3f} s = "
+                     f"{e['postures_per_s']:.0f} postures/s")
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    parser.add_argument("--cases", nargs="+", default=["fpc3", "fpc4", "soft3"], choices=CASES)
+    parser.add_argument("--chunk", type=int, default=262144)
+    parser.add_argument("--highs-sample", type=int, default=256)
+    parser.add_argument("--mpax-max", type=int, default=100000)
+    parser.add_argument("--gradient-max", type=int, default=65536)
+    parser.add_argument("--noise", type=float, default=0.001,
+                        help="posture noise per joint [rad] around the base candidates")
+    parser.add_argument("--skip-mpax", action="store_true")
+    parser.add_argument("--tag", default="")
+    args = parser.parse_args()
+    device = jax.devices()[0]
+    path = ROOT / "experiments" / "results" / f"bench_pipeline_{device.platform}{args.tag}.json"
+    hand, obj = table2.standin_hand(), table2.cylinder()
+    rows = []
+
+    def save():
+        path.write_text(json.dumps({
+            "device": str(device), "device_kind": getattr(device, "device_kind", None),
+            "platform": device.platform, "host": platform.node(), "cpu": platform.processor(),
+            "peaks": card_peaks(device), "command": " ".join(sys.argv), "rows": rows}, indent=1))
+
+    for name in args.cases:
+        run_case(name, hand, obj, args.sizes, args, rows, save, device)
+    print(f"wrote {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
