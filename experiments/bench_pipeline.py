@@ -121,16 +121,23 @@ def peak_memory(device):
     return stats.get("peak_bytes_in_use")
 
 
-def floor(lp_shape, iterations, peaks, dtype_bytes):
-    """Flops and bytes of one PDHG iteration of one LP (m x n) and the LPs/s floor.
+def floor(lp_shape, iterations, peaks, dtype_bytes, method="pdhg"):
+    """Flops and bytes of one iteration of one LP (m x n) and the LPs/s floor.
 
-    An iteration is A x and A^T y (2 m n multiply-adds each) plus O(m + n) vector
-    work (projections, the Halpern average: about 10 (m + n) flops); it reads A
-    twice when A does not stay on chip (2 m n words) and the vectors (about
-    6 (m + n) words)."""
+    PDHG: an iteration is A x and A^T y (2 m n multiply-adds each) plus O(m + n)
+    vector work (projections, the Halpern average: about 10 (m + n) flops); it
+    reads A twice when A does not stay on chip (2 m n words) and the vectors
+    (about 6 (m + n) words).
+    IPM (Mehrotra): the normal matrix A^T D A (m n^2 multiply-adds), its Cholesky
+    (n^3 / 3), and about 6 products with A or A^T for the predictor and corrector
+    right-hand sides and steps (12 m n flops); it reads A about 7 times."""
     m, n = lp_shape
-    flops = 4 * m * n + 10 * (m + n)
-    words = 2 * m * n + 6 * (m + n)
+    if method == "ipm":
+        flops = 2 * m * n * n + n ** 3 // 3 + 12 * m * n + 20 * m
+        words = 7 * m * n + 10 * (m + n)
+    else:
+        flops = 4 * m * n + 10 * (m + n)
+        words = 2 * m * n + 6 * (m + n)
     out = {"flops_per_iteration": flops, "bytes_per_iteration": words * dtype_bytes,
            "iterations_median": iterations,
            "flops_per_solve": flops * iterations, "bytes_per_solve": words * dtype_bytes * iterations}
@@ -181,7 +188,8 @@ def run_case(name, hand, obj, sizes, args, rows, save, device):
                                                                               with_stiffness=False)).lp, ipm)
         return jax.vmap(jax.grad(rho))(q)
 
-    solvers = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", ipm)]
+    solvers = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", ipm),
+               ("ipm f32", IPM(dtype="float32"))]
     for size in sizes:
         q = postures(base, size, args.noise)
         chunk = min(size, args.chunk)
@@ -218,9 +226,10 @@ def run_case(name, hand, obj, sizes, args, rows, save, device):
                      "max_rel_error": err, "status_agreement": agree,
                      "iterations_median": float(np.median(iterations)),
                      "iterations_max": int(iterations.max()), "x_highs": highs_per_lp * size / seconds}
-            if label.startswith("pdhg"):
+            if solver is not None:
                 entry["floor"] = floor(row["lp_shape"], float(np.median(iterations)),
-                                       card_peaks(device), 8 if "f64" in label else 4)
+                                       card_peaks(device), 8 if "f64" in label else 4,
+                                       label.split()[0])
             row["solvers"].append(entry)
             print(f"{name} B={size:>8} {label:34s} {size / seconds:12.0f} LPs/s  err {err}  "
                   f"status {agree:.3f}", flush=True)
@@ -269,11 +278,15 @@ def _pad(tree, start, chunk, size):
 
 
 def _solve_chunked(fn, lp, chunk):
+    """fn over the LPs in padded chunks: every chunk runs once untimed (the
+    compilations of its compaction buckets), then all are timed."""
     size = lp.c.shape[0]
+    parts = [_pad(lp, start, chunk, size) for start in range(0, size, chunk)]
+    for part, _ in parts:
+        _once(fn, part)
     outs, seconds = [], 0.0
-    for start in range(0, size, chunk):
-        part, real = _pad(lp, start, chunk, size)
-        out, s = timed(fn, part) if start == 0 else _once(fn, part)
+    for part, real in parts:
+        out, s = _once(fn, part)
         outs.append((out, real))
         seconds += s
     merged = type("Merged", (), {})()

@@ -106,7 +106,7 @@ def test_saved_config_reproduces_the_run(tmp_path, capsys):
     saved = out / "config.toml"
     import tomllib
     resolved = tomllib.loads(saved.read_text())
-    assert resolved["p_max"] == "0,3" and resolved["cm_points"] == 3 and resolved["solver"] == "highs"
+    assert resolved["p_max"] == "0,3" and resolved["cm_points"] == 3 and resolved["solver"] == "auto"
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["config"] == resolved
     first = (out / "points.jsonl").read_text()

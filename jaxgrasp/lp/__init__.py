@@ -10,7 +10,10 @@ from .ipm import IPM
 from .pdhg import PDHG
 from .solution import LPSolution, LPStatus
 
-SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM}
+# "auto": the fastest solver that met the accuracy target (rho* within 1e-6
+# relative of HiGHS, the same status on every LP) in experiments/bench_pipeline.py:
+# the batched float64 IPM with polish (README, "Performance").
+SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": IPM}
 
 
 def get_solver(name: str):
