@@ -4,10 +4,11 @@
         [--cases fpc3 fpc4 soft3] [--chunk 262144] [--highs-sample 256]
         [--mpax-max 100000] [--skip-mpax] [--tag ""]
 
-Postures: reachable candidate grasps of the stand-in hand on the Table II
-cylinder (`candidates.generate`, 3 fingers thumb/index/middle or 4 with the
-ring finger), each copied and perturbed by N(0, 0.003 rad) per joint, so every
-lane has its own contacts, Jacobians and LP. Per case and batch size B, after
+Postures: candidate grasps of the stand-in hand whose LP (29) is solvable
+(`candidates.generate`: 3 fingers thumb/index/middle on the Table II cylinder,
+or 4 with the ring finger on a 55 mm cylinder, which all four reach), each
+copied and perturbed by N(0, --noise rad) per joint, so every lane has its own
+contacts, Jacobians and LP. Per case and batch size B, after
 compilation (each timing is the second of two identical calls, ended by
 jax.block_until_ready; for B above --chunk the work runs in chunks and the
 times add up):
@@ -46,7 +47,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgrasp import candidates, contacts, margins, program, table2  # noqa: E402
+from jaxgrasp import candidates, contacts, margins, objects, program, table2  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
@@ -56,7 +57,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from bench_lp import mpax_solver  # noqa: E402
 
-CASES = {"fpc3": ("fpc", (0, 1, 2)), "fpc4": ("fpc", (0, 1, 2, 3)), "soft3": ("soft", (0, 1, 2))}
+# case: (contact model, fingers, object). Four fingertips of the stand-in do not reach
+# the Table II cylinder together; the four-contact case uses a wider one.
+TABLE2_OBJECT = "cylinder:r=0.038,h=0.025"
+CASES = {"fpc3": ("fpc", (0, 1, 2), TABLE2_OBJECT),
+         "fpc4": ("fpc", (0, 1, 2, 3), "cylinder:r=0.055,h=0.05"),
+         "soft3": ("soft", (0, 1, 2), TABLE2_OBJECT)}
 # Peak rates of cards (vendor data sheets): HBM bandwidth [B/s], FP64 and FP32 vector
 # (non-tensor-core) [flop/s].
 KNOWN_CARDS = {
@@ -79,10 +85,12 @@ def base_postures(hand, obj, fingers, model, n=1024, seed=0):
     torque limit) for these fingers, so that the benchmark LPs are mostly feasible."""
     result = candidates.generate(hand, obj, fingers, n, {"model": model}, seed=seed)
     solved = np.isin(np.asarray(result.solution.status), [Status.GRASPABLE, Status.CANNOT_GRASP])
-    q = np.asarray(result.q)[solved]
-    if not len(q):
-        raise SystemExit(f"no solvable candidate for fingers {fingers}")
-    return q
+    if not solved.any():  # e.g. four fingers on the small cylinder: take the reachable ones
+        print(f"fingers {fingers}: no solvable candidate of {n}; using the reachable ones")
+        solved = np.asarray(result.reachable)
+    if not solved.any():
+        raise SystemExit(f"no reachable candidate for fingers {fingers}")
+    return np.asarray(result.q)[solved]
 
 
 def postures(base, size, noise, seed=1):
@@ -158,8 +166,9 @@ def accuracy(solution, reference, sample):
             float(agree))
 
 
-def run_case(name, hand, obj, sizes, args, rows, save, device):
-    model, fingers = CASES[name]
+def run_case(name, hand, sizes, args, rows, save, device):
+    model, fingers, spec = CASES[name]
+    obj = objects.parse_object_spec(spec)
     base = base_postures(hand, obj, fingers, model)
     settings = {"model": model}
 
@@ -193,7 +202,8 @@ def run_case(name, hand, obj, sizes, args, rows, save, device):
     for size in sizes:
         q = postures(base, size, args.noise)
         chunk = min(size, args.chunk)
-        row = {"case": name, "model": model, "contacts": len(fingers), "batch": size,
+        row = {"case": name, "model": model, "contacts": len(fingers), "object": spec,
+               "base_postures": len(base), "batch": size,
                "chunk": chunk, "stages_s": {}, "solvers": []}
         c, row["stages_s"]["contacts"] = chunked(contacts_of, q, chunk)
         problem = problem_of(c)
@@ -333,7 +343,7 @@ def main():
     args = parser.parse_args()
     device = jax.devices()[0]
     path = ROOT / "experiments" / "results" / f"bench_pipeline_{device.platform}{args.tag}.json"
-    hand, obj = table2.standin_hand(), table2.cylinder()
+    hand = table2.standin_hand()
     rows = []
 
     def save():
@@ -343,7 +353,7 @@ def main():
             "peaks": card_peaks(device), "command": " ".join(sys.argv), "rows": rows}, indent=1))
 
     for name in args.cases:
-        run_case(name, hand, obj, args.sizes, args, rows, save, device)
+        run_case(name, hand, args.sizes, args, rows, save, device)
     print(f"wrote {path.relative_to(ROOT)}")
 
 

@@ -712,8 +712,9 @@ def _run_options(p, chunk_size: int, out: str | None, out_help: str):
     p.add_argument("--config", help="a TOML or YAML file of this command's options "
                    "(configs/fig6.toml; options given here override it)")
     p.add_argument("--out", default=out, help=out_help + ("" if out else " (required)"))
-    p.add_argument("--solver", default="auto", help="auto (default: the batched IPM, the "
-                   "fastest at 1e-6 in experiments/bench_pipeline.py), highs, pdhg, ipm")
+    p.add_argument("--solver", default="auto", help="auto (default: the batched IPM for FPC "
+                   "LPs, HiGHS for soft-finger ones, the fastest exact choice in "
+                   "experiments/bench_pipeline.py), highs, pdhg, ipm")
     p.add_argument("--chunk-size", type=int, default=chunk_size,
                    help=f"work items per resumable chunk (default {chunk_size})")
     p.add_argument("--quiet", action="store_true",

@@ -137,3 +137,21 @@ def test_configs_are_immutable():
         PDHG().max_iters = 3
     with pytest.raises(dataclasses.FrozenInstanceError):
         IPM().eps_rel = 1e-3
+
+
+def test_auto_picks_the_measured_solver_per_shape_and_matches_highs():
+    import jax.numpy as jnp
+
+    from jaxgrasp import table2
+    from jaxgrasp.lp import IPM, Auto, HiGHS
+    from jaxgrasp.program import build_program
+    from jaxgrasp.solve import solve as solve_grasp
+
+    for model, chosen in (("fpc", IPM), ("soft", HiGHS)):
+        problem = table2.table2_problem(model, "uncertain")
+        lp = build_program(problem).lp
+        assert isinstance(Auto().choose(lp), chosen), model
+        auto, reference = solve_grasp(problem, solver=Auto()), solve_grasp(problem)
+        assert auto.statuses == reference.statuses
+        assert float(auto.rho) == pytest.approx(float(reference.rho), rel=1e-10)
+        assert jnp.ndim(lp.A) == 2

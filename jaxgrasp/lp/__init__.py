@@ -5,15 +5,15 @@ problem (c (n,), A (m, n), b (m,)) or a batch with a leading axis. Solvers are
 immutable configuration objects; `SOLVERS` maps the CLI names to them.
 """
 
+from .auto import Auto
 from .highs import HiGHS
 from .ipm import IPM
 from .pdhg import PDHG
 from .solution import LPSolution, LPStatus
 
-# "auto": the fastest solver that met the accuracy target (rho* within 1e-6
-# relative of HiGHS, the same status on every LP) in experiments/bench_pipeline.py:
-# the batched float64 IPM with polish (README, "Performance").
-SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": IPM}
+# "auto": per LP shape, the fastest solver that met the accuracy target in
+# experiments/bench_pipeline.py (auto.py; README, "Performance").
+SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": Auto}
 
 
 def get_solver(name: str):
@@ -24,4 +24,4 @@ def get_solver(name: str):
         raise ValueError(f"solver: expected one of {sorted(SOLVERS)}, got {name!r}") from None
 
 
-__all__ = ["IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
+__all__ = ["Auto", "IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
