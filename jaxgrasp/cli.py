@@ -707,6 +707,12 @@ def _grasp_options(p, model_choices=("fpc", "soft"), model_default="fpc", formul
     p.add_argument("--facets", type=int, default=8)
 
 
+def _posture_options(p):
+    """--q or --keyframe (`_posture`)."""
+    p.add_argument("--q", help="posture: comma-separated joint values (MJCF joint order)")
+    p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
+
+
 def _run_options(p, chunk_size: int, out: str | None, out_help: str):
     """Options of the resumable sweep commands (fig6, candidates, rank)."""
     p.add_argument("--config", help="a TOML or YAML file of this command's options "
@@ -745,8 +751,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table2)
     p = sub.add_parser("case", help="write the grasp case of a hand posture on an object")
     _grasp_options(p)
-    p.add_argument("--q", help="posture: comma-separated joint values (MJCF joint order)")
-    p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
+    _posture_options(p)
     p.add_argument("--pretty", action="store_true", help="indent the JSON")
     p.set_defaults(func=cmd_case)
     p = sub.add_parser("candidates", help="sample contact sets, IK, batched rho*",
@@ -783,8 +788,7 @@ def build_parser() -> argparse.ArgumentParser:
                        allow_abbrev=False)
     _grasp_options(p, model_choices=("fpc", "soft", "both"), model_default="both",
                    formulation=False)
-    p.add_argument("--q", help="posture: comma-separated joint values (MJCF joint order)")
-    p.add_argument("--keyframe", help="posture: a keyframe of the hand MJCF (e.g. table2)")
+    _posture_options(p)
     p.add_argument("--trials", type=int, default=100, help="seeded trials per input setting "
                    "(trial 0 unperturbed)")
     p.add_argument("--seed", type=int, default=0)
