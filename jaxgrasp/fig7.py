@@ -67,6 +67,32 @@ def plan(hand, obj, q, fingers, settings: dict, formulation: str, solver=None,
                 np.asarray(solution.readout.desired_posture_offset), normal)
 
 
+def fingertip_bodies(hand, fingers) -> tuple:
+    """The fingertip body names of `fingers` (their contact forces are reported)."""
+    return tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
+
+
+def perturbation_of(settings: dict) -> simulate.Perturbation:
+    """Trial perturbations within the grasp settings' P_max and CM box."""
+    return simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
+                                 cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
+
+
+def scene_for(hand, hand_xml: str, obj, fingers, settings: dict, model: str,
+              schedule: simulate.Schedule, collide: str,
+              object_pose=contacts_lib.IDENTITY) -> simulate.Scene:
+    """The trial scene of grasp settings (keyword arguments of
+    contacts.grasp_problem) for one contact model."""
+    if tuple(settings.get("gravity", (0.0, -1.0, 0.0))) != (0.0, -1.0, 0.0):
+        raise ValueError("gravity: the simulated scene lifts against -y; expected 0,-1,0")
+    return simulate.build_scene(hand_xml, obj, hand.joint_names, fingertip_bodies(hand, fingers),
+                                model=model, load=settings.get("load", 1.0),
+                                mu_s=settings.get("mu_s", 0.3), mu_m=settings.get("mu_m", 0.1),
+                                timestep=schedule.timestep, collide=collide,
+                                object_pose=(np.asarray(object_pose.position),
+                                             np.asarray(object_pose.quat)))
+
+
 def input_settings(proposed: Plan, conventional: Plan, scales=SCALES) -> list[tuple]:
     """(label, plan, scale) of every simulated input: proposed, conventional,
     matched strength, and the conventional scale sweep (only solved plans)."""
@@ -103,12 +129,9 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
     forces against the plan; with check_c > 0 the first check_c trials of every
     setting rerun in MuJoCo C and the group agreement. settings: keyword
     arguments of contacts.grasp_problem (its `model` is replaced per model)."""
-    if tuple(settings.get("gravity", (0.0, -1.0, 0.0))) != (0.0, -1.0, 0.0):
-        raise ValueError("gravity: the simulated scene lifts against -y; expected 0,-1,0")
-    perturbation = simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
-                                         cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
+    perturbation = perturbation_of(settings)
     load = settings.get("load", 1.0)
-    tips = tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
+    tips = fingertip_bodies(hand, fingers)
     out = {"engine": engine, "trials_per_setting": trials, "seed": seed, "load_N": load,
            "p_max_m": perturbation.p_max, "cm_box_m": list(perturbation.cm_box),
            "schedule": dataclasses.asdict(schedule), "collide": collide,
@@ -121,11 +144,8 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
         proposed = plan(hand, obj, q, fingers, model_settings, "uncertain", solver, object_pose)
         conventional = plan(hand, obj, q, fingers, model_settings, "conventional", solver,
                             object_pose)
-        scene = simulate.build_scene(hand_xml, obj, hand.joint_names, tips, model=model, load=load,
-                                     mu_s=settings.get("mu_s", 0.3), mu_m=settings.get("mu_m", 0.1),
-                                     timestep=schedule.timestep, collide=collide,
-                                     object_pose=(np.asarray(object_pose.position),
-                                                  np.asarray(object_pose.quat)))
+        scene = scene_for(hand, hand_xml, obj, fingers, settings, model, schedule, collide,
+                          object_pose)
         entry = {"plans": {p.formulation: {"status": p.status.label, "rho": p.rho,
                                            "saturated": p.rho is not None and p.rho > 1.0,
                                            "planned_normal_N": None if p.normal is None
@@ -146,9 +166,8 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
             if check_c:
                 subset = inputs.take(np.arange(min(check_c, trials)))
                 c = simulate.simulate(scene, subset, schedule, engine="c")
-                mine = simulate.Outcomes(**{**dataclasses.asdict(outcomes),
-                                            "group": outcomes.group[:len(subset)],
-                                            "status": outcomes.status[:len(subset)]})
+                mine = dataclasses.replace(outcomes, group=outcomes.group[:len(subset)],
+                                           status=outcomes.status[:len(subset)])
                 setting["c_engine"] = {"counts": c.counts(), **agreement(mine, c)}
             entry["settings"].append(setting)
         out["models"][model] = entry

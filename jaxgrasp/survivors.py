@@ -26,9 +26,7 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
     """rows with a "simulation" entry each (module docstring); `selected`: the
     positions in rows to simulate."""
     settings = {**settings, "formulation": "uncertain"}
-    tips = tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
-    perturbation = simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
-                                         cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
+    perturbation = fig7.perturbation_of(settings)
     load = settings.get("load", 1.0)
     chosen, plans, batches = [], [], []
     for i, row in enumerate(rows):
@@ -45,13 +43,8 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
         return out
     outcomes = None
     if batches:
-        scene = simulate.build_scene(hand_xml, obj, hand.joint_names, tips,
-                                     model=settings["model"], load=load,
-                                     mu_s=settings.get("mu_s", 0.3),
-                                     mu_m=settings.get("mu_m", 0.1), timestep=schedule.timestep,
-                                     collide=collide,
-                                     object_pose=(np.asarray(object_pose.position),
-                                                  np.asarray(object_pose.quat)))
+        scene = fig7.scene_for(hand, hand_xml, obj, fingers, settings, settings["model"],
+                               schedule, collide, object_pose)
         inputs = simulate.TrialInputs(*(np.concatenate([getattr(b, f) for b in batches])
                                         for f in ("q", "q_desired", "object_offset", "weight",
                                                   "cm_offset")))
