@@ -198,7 +198,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
         return jax.vmap(jax.grad(rho))(q)
 
     solvers = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", ipm),
-               ("ipm f32", IPM(dtype="float32"))]
+               ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32"))]
     for size in sizes:
         q = postures(base, size, args.noise)
         chunk = min(size, args.chunk)

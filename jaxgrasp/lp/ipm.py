@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import LP, Array, pytree_dataclass
-from .pdhg import kkt, prepare
+from . import dense
+from .pdhg import _bucket, _take, prepare
 from .polish import polish
 from .solution import LPSolution, LPStatus
 
@@ -41,6 +42,8 @@ class IPMState:
     primal_residual: Array
     dual_residual: Array
     gap: Array
+    Ax: Array  # A x and A^T y at (x, y), from the last evaluation
+    ATy: Array
 
 
 def with_bound_rows(lp: LP, lower, upper):
@@ -58,15 +61,20 @@ class IPM:
     """Mehrotra predictor-corrector IPM, batched; immutable configuration.
 
     eps_abs, eps_rel: KKT tolerances (of the Ruiz-scaled LP, as PDHG's are of
-    the unscaled one); max_iters; step_fraction: fraction to the boundary;
+    the unscaled one); max_iters; round_iters: iterations of the whole batch
+    before the unfinished lanes are compacted (`solve`); step_fraction: fraction to the boundary;
     ruiz_iters: equilibration passes before solving; mu_floor: stop (and
     polish) once the mean complementarity s.y/m falls below it (relative); regularization: relative diagonal added to the normal matrix;
-    polish: finish with the active-set polish; dtype: "float64"/"float32".
+    polish: finish with the active-set polish; dtype: "float64"/"float32";
+    fused: the n x n algebra unrolled into elementwise arithmetic (`dense`),
+    else batched library calls (cholesky, cho_solve, dot): the same method,
+    kept for the side-by-side benchmark.
     """
 
     eps_abs: float | None = None  # default 1e-9 (float64), 1e-5 (float32)
     eps_rel: float | None = None
     max_iters: int = 80
+    round_iters: int = 24
     mu_floor: float | None = None  # default 1e-13 (float64), 1e-6 (float32)
     step_fraction: float = 0.995
     ruiz_iters: int = 10
@@ -75,6 +83,7 @@ class IPM:
     polish_tol: float | None = None
     dtype: str | None = None
     eps_infeasible: float = 1e-8
+    fused: bool = True
     name: str = "ipm"
 
     def tolerances(self, dtype):
@@ -96,16 +105,15 @@ class IPM:
         big = jnp.full((), jnp.inf, A.dtype)
         return IPMState(x=x, s=s, y=y, iterations=jnp.zeros((), jnp.int32),
                         status=jnp.asarray(int(LPStatus.NOT_CONVERGED), jnp.int32),
-                        done=jnp.zeros((), bool), primal_residual=big, dual_residual=big, gap=big)
+                        done=jnp.zeros((), bool), primal_residual=big, dual_residual=big, gap=big,
+                        Ax=jnp.zeros(m, A.dtype), ATy=jnp.zeros(n, A.dtype))
 
-    def _newton(self, lp, st, L, rc):
-        """Solve the reduced Newton system for a complementarity right-hand side rc."""
-        A = lp.A
-        rp = A @ st.x + st.s - lp.b
-        rd = lp.c + A.T @ st.y
-        rhs = -rd - A.T @ ((rc + st.y * rp) / st.s)
-        dx = jax.scipy.linalg.cho_solve((L, True), rhs)
-        ds = -rp - A @ dx
+    def _newton(self, lp, st, L, rp, rd, rc):
+        """Solve the reduced Newton system for a complementarity right-hand side rc
+        (rp = A x + s - b, rd = c + A^T y: the primal and dual residuals)."""
+        rhs = -rd - dense.rmatvec(lp.A, (rc + st.y * rp) / st.s, self.fused)
+        dx = dense.cho_solve(L, rhs)
+        ds = -rp - dense.matvec(lp.A, dx, self.fused)
         dy = (rc - st.y * ds) / st.s
         return dx, ds, dy
 
@@ -116,20 +124,20 @@ class IPM:
     def _step(self, lp: LP, st: IPMState) -> IPMState:
         A = lp.A
         m, n = A.shape
-        d = st.y / st.s
-        M = A.T @ (d[:, None] * A)
+        M = dense.weighted_gram(A, st.y / st.s, self.fused)
         M = M + (self.regularization * jnp.trace(M) / n + jnp.finfo(A.dtype).tiny) * jnp.eye(
             n, dtype=A.dtype)
-        L = jnp.linalg.cholesky(M)
+        L = dense.cholesky(M, self.fused)
+        rp, rd = st.Ax + st.s - lp.b, lp.c + st.ATy
         mu = st.s @ st.y / m
         # Predictor (affine scaling).
-        dx, ds, dy = self._newton(lp, st, L, -st.s * st.y)
+        dx, ds, dy = self._newton(lp, st, L, rp, rd, -st.s * st.y)
         a_p, a_d = self._max_step(st.s, ds), self._max_step(st.y, dy)
         mu_aff = (st.s + a_p * ds) @ (st.y + a_d * dy) / m
         sigma = (mu_aff / mu) ** 3
         # Corrector.
         rc = -st.s * st.y + sigma * mu - ds * dy
-        dx, ds, dy = self._newton(lp, st, L, rc)
+        dx, ds, dy = self._newton(lp, st, L, rp, rd, rc)
         a_p = self.step_fraction * self._max_step(st.s, ds)
         a_d = self.step_fraction * self._max_step(st.y, dy)
         x, s, y = st.x + a_p * dx, st.s + a_p * ds, st.y + a_d * dy
@@ -137,23 +145,31 @@ class IPM:
         y = jnp.maximum(y, jnp.finfo(A.dtype).tiny)
         return st.replace(x=x, s=s, y=y, iterations=st.iterations + 1)
 
-    def _evaluate(self, lp, st):
+    def _evaluate(self, lp, st, a_max):
+        """Termination and infeasibility tests at st; caches A x and A^T y in the state.
+
+        lp has no bounds (they are rows), so the KKT residuals of `pdhg.kkt`
+        reduce to |max(A x - b, 0)|, |c + A^T y| and |c.x + b.y|. a_max: max |A|.
+        """
         eps_abs, eps_rel, mu_floor, _ = self.tolerances(lp.A.dtype)
-        free = jnp.full(lp.c.shape, -jnp.inf, lp.A.dtype)
-        primal, dual, gap, pobj, dobj = kkt(lp, st.x, st.y, free, -free)
+        Ax, ATy = dense.matvec(lp.A, st.x, self.fused), dense.rmatvec(lp.A, st.y, self.fused)
+        primal = jnp.linalg.norm(jnp.maximum(Ax - lp.b, 0.0))
+        dual = jnp.linalg.norm(lp.c + ATy)
+        pobj, dobj = lp.c @ st.x, -lp.b @ st.y
         converged = ((primal <= eps_abs + eps_rel * jnp.linalg.norm(lp.b))
                      & (dual <= eps_abs + eps_rel * jnp.linalg.norm(lp.c))
-                     & (gap <= eps_abs + eps_rel * (jnp.abs(pobj) + jnp.abs(dobj))))
+                     & (jnp.abs(pobj - dobj) <= eps_abs + eps_rel * (jnp.abs(pobj) + jnp.abs(dobj))))
         # Farkas ray from y, primal ray from x (both grow without bound on infeasible LPs).
-        yn = st.y / jnp.max(st.y)
-        farkas = ((lp.b @ yn < -self.eps_infeasible)
-                  & (jnp.max(jnp.abs(lp.A.T @ yn)) <= self.eps_infeasible * (1 + jnp.abs(lp.b @ yn))
-                     * jnp.max(jnp.abs(lp.A)))
-                  & (jnp.max(st.y) > 1e6 * (1 + jnp.max(jnp.abs(lp.c)))))
+        y_max = jnp.max(st.y)
+        b_yn = dobj / -y_max
+        farkas = ((b_yn < -self.eps_infeasible)
+                  & (jnp.max(jnp.abs(ATy)) / y_max <= self.eps_infeasible * (1 + jnp.abs(b_yn))
+                     * a_max)
+                  & (y_max > 1e6 * (1 + jnp.max(jnp.abs(lp.c)))))
         xs = jnp.max(jnp.abs(st.x))
-        xn = st.x / jnp.where(xs > 0, xs, 1.0)
-        ray = ((lp.c @ xn < -self.eps_infeasible)
-               & (jnp.max(lp.A @ xn) <= self.eps_infeasible * jnp.max(jnp.abs(lp.A)))
+        x_scale = jnp.where(xs > 0, xs, 1.0)
+        ray = ((pobj / x_scale < -self.eps_infeasible)
+               & (jnp.max(Ax) / x_scale <= self.eps_infeasible * a_max)
                & (xs > 1e6 * (1 + jnp.max(jnp.abs(lp.b)))))
         status = jnp.where(converged, int(LPStatus.OPTIMAL),
                            jnp.where(farkas, int(LPStatus.PRIMAL_INFEASIBLE),
@@ -163,10 +179,17 @@ class IPM:
         # to improve the point; stop and let the polish take the exact vertex.
         stalled = st.s @ st.y / st.s.shape[0] <= mu_floor * (1.0 + jnp.abs(pobj))
         return st.replace(status=status, done=converged | farkas | ray | stalled,
-                          primal_residual=primal, dual_residual=dual, gap=gap)
+                          primal_residual=primal, dual_residual=dual,
+                          gap=jnp.abs(pobj - dobj), Ax=Ax, ATy=ATy)
 
-    def solve_lane(self, lp: LP, lower=None, upper=None):
-        """Pure-JAX solve of one LP (jit/vmap-able)."""
+    def solve_lane(self, lp: LP, lower=None, upper=None, max_iters=None, active=True):
+        """Pure-JAX solve of one LP (jit/vmap-able); max_iters: default self.max_iters.
+
+        An inactive lane (active False: status SKIPPED) and a lane whose LP has
+        non-finite entries (NOT_CONVERGED) do not iterate, so that they do not
+        hold up the batch.
+        """
+        max_iters = self.max_iters if max_iters is None else max_iters
         n, m = lp.c.shape[-1], lp.b.shape[-1]
         dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
         lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
@@ -175,26 +198,41 @@ class IPM:
         scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
         ext = with_bound_rows(LP(c=scaled.c, A=scaled.A, b=scaled.b), scaled.lower, scaled.upper)
 
+        a_max = jnp.max(jnp.abs(ext.A))
+
         def body(st):
-            new = self._evaluate(ext, self._step(ext, st))
+            new = self._evaluate(ext, self._step(ext, st), a_max)
             return jax.tree_util.tree_map(lambda o, nw: jnp.where(st.done, o, nw), st, new)
 
-        st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < self.max_iters), body,
-                                self._evaluate(ext, self.init(ext)))
+        finite = jnp.all(jnp.isfinite(ext.A)) & jnp.all(jnp.isfinite(ext.b)) & jnp.all(
+            jnp.isfinite(ext.c))
+        st = self._evaluate(ext, self.init(ext), a_max)
+        st = st.replace(done=st.done | ~finite | ~jnp.asarray(active))
+        st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < max_iters), body, st)
         x, y = st.x * scaled.col_scale, st.y[:m] * scaled.row_scale
         status, polished = st.status, jnp.zeros((), bool)
         if self.polish:
-            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3])
+            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3],
+                                fused=self.fused)
             ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
             x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
             status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok
+        status = jnp.where(finite, status, int(LPStatus.NOT_CONVERGED))
+        x, y = jnp.where(finite, x, jnp.nan), jnp.where(finite, y, jnp.nan)
+        status = jnp.where(active, status, int(LPStatus.SKIPPED))
         return LPSolution(x=x, y=y, objective=lp.c @ x, status=status, iterations=st.iterations,
                           primal_residual=st.primal_residual, dual_residual=st.dual_residual,
                           gap=st.gap, polished=polished)
 
     def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
-        """Solve one LP or a batch (leading axis) in one jitted, vmapped call.
+        """Solve one LP or a batch (leading axis), vmapped, with one lane compaction.
 
+        A vmapped while loop runs until its slowest lane stops, and a few lanes
+        (near-infeasible or degenerate LPs) run to max_iters where the rest stop
+        after 10-20 iterations. So the batch first runs at most `round_iters`
+        iterations; the lanes that hit that cap unfinished are gathered into a
+        power-of-two sub-batch and solved again from the start with max_iters
+        (their answers are those of an uncompacted run).
         mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
         an interior point); lower, upper: bounds on x.
         """
@@ -207,15 +245,27 @@ class IPM:
                                  (batch, n))
         upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
                                  (batch, n))
-        out = _solve_batch(self, lp, lower, upper)
-        if mask is not None:
-            skip = ~jnp.asarray(np.asarray(mask, bool).reshape(batch))
-            out = out.replace(status=jnp.where(skip, int(LPStatus.SKIPPED), out.status))
+        mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
+        first = min(self.round_iters, self.max_iters)
+        out = _solve_batch(self, lp, lower, upper, jnp.asarray(mask), first)
+        if first < self.max_iters:
+            capped = mask & (np.asarray(out.status) == int(LPStatus.NOT_CONVERGED)) & (
+                np.asarray(out.iterations) >= first)
+            if capped.any():
+                picked = np.flatnonzero(capped)
+                padded = jnp.asarray(np.resize(picked, _bucket(picked.size)))
+                sub = _solve_batch(self, _take(lp, padded), _take(lower, padded),
+                                   _take(upper, padded), jnp.ones(padded.size, bool),
+                                   self.max_iters)
+                lanes = jnp.asarray(picked)
+                out = jax.tree_util.tree_map(lambda full, part: full.at[lanes].set(
+                    part[:picked.size].astype(full.dtype)), out, sub)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)
         return out
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _solve_batch(cfg: IPM, lp, lower, upper):
-    return jax.vmap(cfg.solve_lane)(lp, lower, upper)
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _solve_batch(cfg: IPM, lp, lower, upper, active, max_iters):
+    return jax.vmap(lambda l, lo, up, on: cfg.solve_lane(l, lo, up, max_iters, on))(
+        lp, lower, upper, active)

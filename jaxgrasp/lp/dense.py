@@ -1,0 +1,88 @@
+"""Small dense linear algebra for one lane, written as elementwise arithmetic.
+
+Grasp LPs have few variables (n = nc r - 5: 4 to 16), and the IPM and the
+polish solve n x n symmetric positive definite systems every iteration, for a
+batch of 10^5-10^6 lanes. `jnp.linalg.cholesky` and `cho_solve`, vmapped,
+become batched library calls (cuSOLVER/LAPACK) that run one tiny matrix at a
+time and cannot fuse with the arithmetic around them. Here the factorisation
+and the triangular solves are unrolled over the (static) matrix size into
+scalar arithmetic, which vmap turns into elementwise operations on (B,)
+vectors: XLA fuses them into a few kernels and the batch, not the matrix,
+fills the machine. Products with A are written as multiply-and-reduce for the
+same reason. Above `UNROLL_MAX` the library routines are used.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+# Largest n factorised by the unrolled code (the traced graph grows as n^3 / 6).
+UNROLL_MAX = 16
+
+
+def matvec(A, x, fused=True):
+    """A x for one lane (m x n times n), as a multiply-and-reduce (fused) or a dot."""
+    return jnp.sum(A * x[None, :], axis=1) if fused else A @ x
+
+
+def rmatvec(A, y, fused=True):
+    """A^T y for one lane (n x m times m), as a multiply-and-reduce (fused) or a dot."""
+    return jnp.sum(A * y[:, None], axis=0) if fused else A.T @ y
+
+
+# Largest m n^2 for which `weighted_gram` multiplies and reduces elementwise; above
+# it the (m, n, n) products are too big to stay fused and a dot is faster.
+GRAM_ELEMENTWISE_MAX = 4096
+
+
+def weighted_gram(A, d, fused=True):
+    """A^T diag(d) A (n x n) for one lane: multiply-and-reduce (fused, for small
+    m n^2) or a dot."""
+    m, n = A.shape
+    if not fused or m * n * n > GRAM_ELEMENTWISE_MAX:
+        return A.T @ (d[:, None] * A)
+    return jnp.sum((A * d[:, None])[:, :, None] * A[:, None, :], axis=0)
+
+
+def cholesky(M, fused=True):
+    """Lower Cholesky factor of a symmetric positive definite n x n M.
+
+    Returns the factor as a list of rows of scalars (L[i][k], k <= i) when
+    fused and n <= UNROLL_MAX, else the array of `jnp.linalg.cholesky` (whose
+    result is NaN where M is not positive definite). The unrolled pivots are
+    floored at the dtype's tiny so that a singular M gives large, finite
+    numbers, never NaN (the callers check their results).
+    """
+    n = M.shape[-1]
+    if n > UNROLL_MAX or not fused:
+        return jnp.linalg.cholesky(M)
+    tiny = jnp.finfo(M.dtype).tiny
+    L = [[None] * (i + 1) for i in range(n)]
+    for j in range(n):
+        pivot = M[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros((), M.dtype))
+        L[j][j] = jnp.sqrt(jnp.maximum(pivot, tiny))
+        for i in range(j + 1, n):
+            dot = sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros((), M.dtype))
+            L[i][j] = (M[i, j] - dot) / L[j][j]
+    return L
+
+
+def cho_solve(L, rhs):
+    """Solve (L L^T) x = rhs for a factor from `cholesky`."""
+    if not isinstance(L, list):
+        return jax.scipy.linalg.cho_solve((L, True), rhs)
+    n = len(L)
+    z = [None] * n
+    for i in range(n):  # L z = rhs
+        z[i] = (rhs[i] - sum((L[i][k] * z[k] for k in range(i)), jnp.zeros((), rhs.dtype))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):  # L^T x = z
+        x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)),
+                           jnp.zeros((), rhs.dtype))) / L[i][i]
+    return jnp.stack(x)
+
+
+def spd_solve(M, rhs, fused=True):
+    """Solve M x = rhs for a symmetric positive definite M (one lane)."""
+    return cho_solve(cholesky(M, fused), rhs)
