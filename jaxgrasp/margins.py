@@ -16,9 +16,11 @@ joint mask). P° = p_max_object, P^F = p_max_finger.
        + ||[J_c^T]_k|| Delta_w_max,c n_mu^T w_c, mu_MAX = max(mu_s, mu_m).
 """
 
+import jax
 import jax.numpy as jnp
 
 from . import friction
+from .lp import dense
 from .types import (Array, ContactModel, Formulation, GraspProblem, NmuFriction,
                     pytree_dataclass)
 
@@ -60,7 +62,7 @@ def wrench_uncertainty(G_pinv, normal, p_max_object, model: ContactModel):
     if model is ContactModel.SOFT:
         phi_part = jnp.einsum("cra,ca->cr", moment_part, normal)[..., None]
         moment_part = jnp.concatenate([moment_part, phi_part], axis=-1)
-    return jnp.linalg.norm(moment_part, ord=2, axis=(-2, -1)) * p_max_object
+    return jax.vmap(dense.spectral_norm)(moment_part) * p_max_object
 
 
 def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, p_max_object, p_max_finger):
@@ -69,7 +71,7 @@ def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, p_max_object, p_max_
     pinv = jnp.linalg.pinv(position_rows)  # (nc, nq, 3)
     # d[J_c^T]_k / dq is (3, nq): [a, l] = dJ_c[a, k] / dq_l.
     products = jnp.einsum("cakl,clb->ckab", jacobian_dq, pinv)
-    bound = jnp.linalg.norm(products, ord=2, axis=(-2, -1)) * p_max_object
+    bound = jax.vmap(jax.vmap(dense.spectral_norm))(products) * p_max_object
     return (bound + p_max_finger) * joint_mask
 
 
