@@ -155,3 +155,40 @@ def test_auto_picks_the_measured_solver_per_shape_and_matches_highs():
         assert auto.statuses == reference.statuses
         assert float(auto.rho) == pytest.approx(float(reference.rho), rel=1e-10)
         assert jnp.ndim(lp.A) == 2
+
+
+def test_ipm_fused_and_library_linear_algebra_agree():
+    lp = random_lp(11, batch=16)
+    fused, library = IPM().solve(lp), IPM(fused=False).solve(lp)
+    ref = HiGHS().solve(lp)
+    np.testing.assert_array_equal(fused.status, library.status)
+    np.testing.assert_allclose(fused.objective, ref.objective, rtol=1e-9)
+    np.testing.assert_allclose(library.objective, ref.objective, rtol=1e-9)
+
+
+def test_ipm_non_finite_and_masked_lanes_do_not_hold_up_the_batch():
+    lp = random_lp(12, batch=6)
+    A = np.array(lp.A)
+    A[1, 0, 0] = np.nan
+    lp = LP(c=lp.c, A=jnp.asarray(A), b=lp.b)
+    mask = np.array([True, True, False, True, True, True])
+    out = IPM().solve(lp, mask=mask)
+    status = [int(s) for s in out.status]
+    assert status == [LPStatus.OPTIMAL, LPStatus.NOT_CONVERGED, LPStatus.SKIPPED] + [
+        LPStatus.OPTIMAL] * 3
+    assert np.all(np.isnan(np.asarray(out.x[1])))
+    assert int(out.iterations[1]) == int(out.iterations[2]) == 0
+    good = np.array([0, 3, 4, 5])
+    ref = HiGHS().solve(jax.tree_util.tree_map(lambda a: a[good], lp))
+    np.testing.assert_allclose(np.asarray(out.objective)[good], ref.objective, rtol=1e-9)
+
+
+def test_ipm_lane_compaction_gives_the_uncompacted_answers():
+    """Lanes capped at round_iters are re-solved with max_iters: the same points
+    as one run of max_iters (here round_iters = 3 caps every lane)."""
+    lp = random_lp(13, batch=5)
+    compacted, whole = IPM(round_iters=3).solve(lp), IPM(round_iters=80).solve(lp)
+    np.testing.assert_array_equal(compacted.status, whole.status)
+    np.testing.assert_array_equal(compacted.iterations, whole.iterations)
+    np.testing.assert_allclose(compacted.x, whole.x, rtol=1e-12, atol=1e-14)
+    assert int(np.min(whole.iterations)) > 3

@@ -10,6 +10,10 @@ scalar arithmetic, which vmap turns into elementwise operations on (B,)
 vectors: XLA fuses them into a few kernels and the batch, not the matrix,
 fills the machine. Products with A are written as multiply-and-reduce for the
 same reason. Above `UNROLL_MAX` the library routines are used.
+
+The margins (18), (26) need spectral norms of many 3 x 3 and 4 x 4 matrices;
+`spectral_norm` takes them from unrolled Jacobi eigenvalues of the Gram matrix,
+in place of a batched SVD (3.4x faster margins on the H100, README).
 """
 
 from __future__ import annotations
@@ -129,7 +133,8 @@ def spectral_norm(X, sweeps=None):
     """Largest singular value of a small matrix X (p x q): the square root of the
     largest eigenvalue of its smaller Gram matrix (`symmetric_eigenvalues`).
 
-    Its derivative at X = 0 is 0 (a subgradient), as for `jnp.linalg.norm(X, 2)`.
+    Its derivative at X = 0 is 0 (a subgradient; `jnp.linalg.norm(X, 2)` gives
+    another, I / (2 min(p, q))), never NaN.
     """
     gram = X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
     top = jnp.max(symmetric_eigenvalues(gram, sweeps))

@@ -1,0 +1,82 @@
+"""lp/dense.py: the unrolled small linear algebra against numpy (float64) and
+finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp.lp import dense
+
+
+def spd(rng, batch, n):
+    X = rng.normal(size=(batch, n, n + 2))
+    return X @ np.swapaxes(X, 1, 2) + 1e-3 * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [1, 4, 7, dense.UNROLL_MAX + 1])
+def test_cholesky_solve_matches_numpy(n):
+    rng = np.random.default_rng(n)
+    M, rhs = spd(rng, 64, n), rng.normal(size=(64, n))
+    got = jax.vmap(dense.spd_solve)(jnp.asarray(M), jnp.asarray(rhs))
+    np.testing.assert_allclose(got, np.linalg.solve(M, rhs[..., None])[..., 0], rtol=1e-9,
+                               atol=1e-12)
+    L = dense.cholesky(jnp.asarray(M[0]))
+    if n <= dense.UNROLL_MAX:
+        L = np.array([[float(L[i][k]) if k <= i else 0.0 for k in range(n)] for i in range(n)])
+    np.testing.assert_allclose(L, np.linalg.cholesky(M[0]), rtol=1e-10, atol=1e-12)
+
+
+def test_products_match_dots():
+    rng = np.random.default_rng(0)
+    for m, n in [(51, 4), (600, 7)]:  # elementwise and dot paths of weighted_gram
+        A, x, y, d = (rng.normal(size=(m, n)), rng.normal(size=n), rng.normal(size=m),
+                      rng.uniform(size=m))
+        np.testing.assert_allclose(dense.matvec(jnp.asarray(A), jnp.asarray(x)), A @ x, rtol=1e-12)
+        np.testing.assert_allclose(dense.rmatvec(jnp.asarray(A), jnp.asarray(y)), A.T @ y,
+                                   rtol=1e-12)
+        np.testing.assert_allclose(dense.weighted_gram(jnp.asarray(A), jnp.asarray(d)),
+                                   A.T @ (d[:, None] * A), rtol=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6])
+def test_symmetric_eigenvalues_match_eigvalsh(n):
+    rng = np.random.default_rng(n)
+    S = rng.normal(size=(2000, n, n))
+    S = S + np.swapaxes(S, 1, 2)
+    S[:500] = np.round(S[:500])  # repeated eigenvalues are common among small integer matrices
+    got = np.sort(np.asarray(jax.vmap(dense.symmetric_eigenvalues)(jnp.asarray(S))), axis=-1)
+    ref = np.linalg.eigvalsh(S)
+    scale = np.maximum(np.max(np.abs(ref), axis=-1, keepdims=True), 1.0)
+    assert np.max(np.abs(got - ref) / scale) < 1e-13
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (4, 3), (3, 4), (4, 4)])
+def test_spectral_norm_matches_numpy_also_for_degenerate_matrices(shape):
+    rng = np.random.default_rng(sum(shape))
+    X = rng.normal(size=(3000,) + shape)
+    U, s, Vt = np.linalg.svd(X[:1000], full_matrices=False)
+    s[:, 1] = s[:, 0]  # equal top singular values
+    X[:1000] = (U * s[:, None, :]) @ Vt
+    X[1000:1500, :, 0] = 0.0  # rank-deficient
+    X[1500:2000] *= 1e-7
+    got = np.asarray(jax.vmap(dense.spectral_norm)(jnp.asarray(X)))
+    ref = np.linalg.norm(X, 2, axis=(-2, -1))
+    assert np.max(np.abs(got - ref) / ref) < 1e-13
+
+
+def test_spectral_norm_gradient():
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(3, 3))
+    U, _, Vt = np.linalg.svd(X)
+    np.testing.assert_allclose(jax.grad(dense.spectral_norm)(jnp.asarray(X)),
+                               np.outer(U[:, 0], Vt[0]), atol=1e-10)
+    eps, E = 1e-6, rng.normal(size=(3, 3))
+    fd = (np.linalg.norm(X + eps * E, 2) - np.linalg.norm(X - eps * E, 2)) / (2 * eps)
+    assert float(jnp.sum(jax.grad(dense.spectral_norm)(jnp.asarray(X)) * E)) == pytest.approx(
+        fd, rel=1e-7)
+    # At repeated singular values: JAX's subgradient; at 0: the subgradient 0 (no NaN).
+    Y = jnp.diag(jnp.array([1.0, 1.0, 0.0]))
+    np.testing.assert_allclose(jax.grad(dense.spectral_norm)(Y),
+                               jax.grad(lambda Z: jnp.linalg.norm(Z, 2))(Y), atol=1e-12)
+    np.testing.assert_array_equal(jax.grad(dense.spectral_norm)(jnp.zeros((3, 3))), 0.0)
