@@ -2,7 +2,7 @@
 
     python experiments/bench_pipeline.py [--sizes 1000 10000 100000 1000000]
         [--cases fpc3 fpc4 soft3] [--chunk 262144] [--highs-sample 256]
-        [--mpax-max 100000] [--skip-mpax] [--tag ""]
+        [--mpax-max 100000] [--skip-mpax] [--solvers LABEL ...] [--tag ""]
 
 Postures: candidate grasps of the stand-in hand whose LP (29) is solvable
 (`candidates.generate`: 3 fingers thumb/index/middle on the Table II cylinder,
@@ -72,6 +72,11 @@ KNOWN_CARDS = {
     "H100 PCIe": {"bandwidth": 2.0e12, "fp64": 25.6e12, "fp32": 51.2e12},
     "H200": {"bandwidth": 4.8e12, "fp64": 33.5e12, "fp32": 66.9e12},
 }
+
+
+# The batched solvers raced (labels for --solvers).
+SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", IPM()),
+           ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32"))]
 
 
 def card_peaks(device) -> dict | None:
@@ -199,8 +204,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
                                                                               with_stiffness=False)).lp, ipm)
         return jax.vmap(jax.grad(rho))(q)
 
-    solvers = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", ipm),
-               ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32"))]
+    solvers = [(label, solver) for label, solver in SOLVERS if label in args.solvers]
+    if "ipm f64" not in dict(solvers):
+        solvers.append(("ipm f64", ipm))  # the gradient and the end-to-end reference
     for size in sizes:
         q = postures(base, size, args.noise)
         chunk = min(size, args.chunk)
@@ -341,6 +347,10 @@ def main():
     parser.add_argument("--noise", type=float, default=0.001,
                         help="posture noise per joint [rad] around the base candidates")
     parser.add_argument("--skip-mpax", action="store_true")
+    parser.add_argument("--solvers", nargs="+", default=[label for label, _ in SOLVERS],
+                        choices=[label for label, _ in SOLVERS], metavar="LABEL",
+                        help="batched solvers to race (default all: "
+                        + ", ".join(repr(label) for label, _ in SOLVERS) + ")")
     parser.add_argument("--tag", default="")
     args = parser.parse_args()
     device = jax.devices()[0]

@@ -542,6 +542,9 @@ def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset,
 
 
 _MJX_RUNNERS: dict = {}
+# Compiled runners kept (the oldest is dropped first): a notebook that builds many
+# scenes does not keep every compiled trial alive.
+MJX_RUNNER_CACHE_SIZE = 8
 
 
 def _mjx_runner(scene: Scene, schedule: Schedule):
@@ -552,6 +555,8 @@ def _mjx_runner(scene: Scene, schedule: Schedule):
 
     key = (id(scene), schedule)
     if key not in _MJX_RUNNERS:
+        while len(_MJX_RUNNERS) >= MJX_RUNNER_CACHE_SIZE:
+            _MJX_RUNNERS.pop(next(iter(_MJX_RUNNERS)))
         mx = _mjx_model(scene)
         trial = functools.partial(_trial_mjx, mx, scene, schedule)
         _MJX_RUNNERS[key] = (scene, jax.jit(jax.vmap(trial)))

@@ -215,8 +215,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
         # not finish (or, in float32, misread as infeasible) is re-solved by the
         # float64 IPM.
         again = retry & (p1_status != LPStatus.OPTIMAL)
-        if np.any(again) and not isinstance(getattr(solver, "choose", lambda lp: solver)(phase1),
-                                             HiGHS):
+        chosen = solver.choose(phase1) if hasattr(solver, "choose") else solver
+        if np.any(again) and not getattr(chosen, "answers_are_final", False):
             from .lp import IPM
             p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
                              mask=again, lower=lower, upper=upper)

@@ -139,3 +139,17 @@ def test_simulate_command_writes_counts_and_chart(tmp_path, capsys):
     assert "--trials: expected a positive integer" in capsys.readouterr().err
     assert main(["simulate", "--hand", "shadow", "--q", "0", "--out", str(tmp_path)]) == 2
     assert "--hand" in capsys.readouterr().err
+
+
+def test_mjx_runner_cache_is_bounded(monkeypatch):
+    """Compiled MJX runners are kept per scene, at most MJX_RUNNER_CACHE_SIZE, oldest out first."""
+    from jaxgrasp import simulate as sim
+
+    monkeypatch.setattr(sim, "_MJX_RUNNERS", {})
+    monkeypatch.setattr(sim, "_mjx_model", lambda scene: None)
+    scenes = [object() for _ in range(sim.MJX_RUNNER_CACHE_SIZE + 3)]
+    runners = [sim._mjx_runner(scene, sim.Schedule()) for scene in scenes]
+    assert len(sim._MJX_RUNNERS) == sim.MJX_RUNNER_CACHE_SIZE
+    assert sim._mjx_runner(scenes[-1], sim.Schedule()) is runners[-1]  # cached
+    kept = {key[0] for key in sim._MJX_RUNNERS}
+    assert kept == {id(s) for s in scenes[3:]}

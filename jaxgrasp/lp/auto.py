@@ -7,7 +7,10 @@ Measured on this project's 2-core CPU (README, "Performance"): for FPC grasp LPs
 is 2.5-5x HiGHS at 1e-13 with every status equal; for soft-finger LPs (579 x 7,
 the sign-enumerated |phi| rows) HiGHS one LP at a time is faster than every
 batched solver here (the IPM: 0.6x, and 4 of 1000 statuses differ), so those go
-to HiGHS.
+to HiGHS. On an H100 (README) the float64 IPM is the fastest solver that meets
+the target on FPC LPs: 2.0 M LPs/s at B = 10^5 for three contacts, 0.93 M for
+four, against 0.16 M for PDHG and 1226 for MPAX; the soft-finger case was not
+measured there.
 """
 
 from __future__ import annotations

@@ -67,6 +67,8 @@ class HiGHS:
 
     solver: str = "simplex"
     name: str = "highs"
+    # Its answers are final: `jaxgrasp.solve` re-solves no lane of it in float64.
+    answers_are_final = True
 
     def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
         """Solve one LP or a batch (leading axis) sequentially in float64.

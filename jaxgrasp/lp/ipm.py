@@ -12,7 +12,10 @@ polish (`polish.py`) needs to return the exact vertex and duals.
 Termination uses the relative KKT criterion of `pdhg.kkt` with eps_abs,
 eps_rel; primal infeasibility is certified by a Farkas test on y / max(y)
 (y >= 0, A^T y ~ 0, b.y < 0), dual infeasibility by a ray test on x.
-Kernels are for one LP, vmapped; lanes freeze when done.
+Kernels are for one LP, vmapped; lanes freeze when done, masked and
+non-finite lanes never start, and `IPM.solve` compacts the lanes still running
+after `round_iters` into a smaller batch. The n x n algebra is unrolled into
+elementwise arithmetic (`dense.py`; `fused=False`: library calls).
 """
 
 from __future__ import annotations
