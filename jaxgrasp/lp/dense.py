@@ -110,8 +110,9 @@ def symmetric_eigenvalues(S, sweeps=None):
     n = S.shape[-1]
     sweeps = jacobi_sweeps(n) if sweeps is None else sweeps
     tiny = jnp.finfo(S.dtype).tiny
-    A = [[S[i, j] for j in range(n)] for i in range(n)]
-    for _ in range(sweeps):
+
+    def sweep(_, M):
+        A = [[M[i, j] for j in range(n)] for i in range(n)]
         for p in range(n - 1):
             for q in range(p + 1, n):
                 apq, d = A[p][q], A[q][q] - A[p][p]
@@ -126,7 +127,11 @@ def symmetric_eigenvalues(S, sweeps=None):
                 for k in range(n):
                     apk, aqk = A[p][k], A[q][k]
                     A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
-    return jnp.stack([A[i][i] for i in range(n)])
+        return jnp.stack([jnp.stack(row) for row in A])
+
+    # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
+    M = jax.lax.fori_loop(0, sweeps, sweep, S)
+    return jnp.diagonal(M)
 
 
 def spectral_norm(X, sweeps=None):
