@@ -43,10 +43,12 @@ def _gram_inverse(M, rcond, fused):
 RATIOS = (1.0, 1e2, 1e4, 1e6)
 
 
-def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=True):
+def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=False):
     """(x, y, accepted) from an approximate primal-dual point (unscaled LP).
 
-    fused: the small solves unrolled (`dense`), else library routines."""
+    fused: the small solves unrolled (`dense`: a Tikhonov-shifted Cholesky for the
+    pseudo-inverse), else library routines (the default: the fused form rejected
+    a soft-finger lane of tests/test_solver_accuracy.py that this one accepts)."""
     best = None
     for ratio in ratios:
         cand = polish_once(lp, x, y, lower, upper, tol, ratio, fused)
@@ -58,7 +60,7 @@ def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=True):
     return best
 
 
-def polish_once(lp, x, y, lower, upper, tol, ratio, fused=True):
+def polish_once(lp, x, y, lower, upper, tol, ratio, fused=False):
     """One polish attempt with active rows: dual > ratio * slack (normalised)."""
     A, b, c = lp.A, lp.b, lp.c
     m, n = A.shape
