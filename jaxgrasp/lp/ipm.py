@@ -215,9 +215,9 @@ class IPM:
         x, y = st.x * scaled.col_scale, st.y[:m] * scaled.row_scale
         status, polished = st.status, jnp.zeros((), bool)
         if self.polish:
-            # The polish keeps the library pseudo-inverse (fused=False): the
-            # Tikhonov-shifted Cholesky rejected a lane that it accepts.
-            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3], fused=False)
+            # The polish keeps the library pseudo-inverse: a Tikhonov-shifted
+            # unrolled Cholesky, tried, rejected a lane of the accuracy test.
+            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3])
             ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
             x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
             status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok

@@ -11,29 +11,16 @@ within `tol` relative; then it is an exact optimal solution with exact duals.
 
 import jax.numpy as jnp
 
-from . import dense
 
+def _gram_pinv(M, rcond):
+    """(M^T M)^+ (n x n) by an eigendecomposition of the small Gram matrix.
 
-def _gram_inverse(M, rcond, fused):
-    """v -> (M^T M)^+ v for the small n x n Gram matrix of the active rows M.
-
-    fused (n <= dense.UNROLL_MAX): Tikhonov, (M^T M + rcond^2 tr(M^T M) I)^-1 v
-    by the unrolled Cholesky, which differs from the pseudo-inverse only along
-    directions with singular values near the cut (the acceptance tests below
-    reject a point where that matters). Otherwise an eigendecomposition, with
-    eigenvalues below rcond^2 max cut (cheaper than an SVD of the tall M).
+    Cheaper than an SVD of the tall M; eigenvalues below rcond^2 max are cut.
     """
-    n = M.shape[-1]
-    gram = dense.weighted_gram(M, jnp.ones(M.shape[0], M.dtype), fused)
-    if fused and n <= dense.UNROLL_MAX:
-        shift = rcond**2 * jnp.trace(gram) + jnp.finfo(M.dtype).tiny
-        L = dense.cholesky(gram + shift * jnp.eye(n, dtype=M.dtype))
-        return lambda v: dense.cho_solve(L, v)
-    w, V = jnp.linalg.eigh(gram)
+    w, V = jnp.linalg.eigh(M.T @ M)
     keep = w > (rcond**2) * jnp.max(w)
     w_inv = jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)
-    pinv = (V * w_inv) @ V.T
-    return lambda v: pinv @ v
+    return (V * w_inv) @ V.T
 
 
 # Thresholds on (normalised dual) / (normalised slack) that define the active
@@ -43,15 +30,11 @@ def _gram_inverse(M, rcond, fused):
 RATIOS = (1.0, 1e2, 1e4, 1e6)
 
 
-def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=False):
-    """(x, y, accepted) from an approximate primal-dual point (unscaled LP).
-
-    fused: the small solves unrolled (`dense`: a Tikhonov-shifted Cholesky for the
-    pseudo-inverse), else library routines (the default: the fused form rejected
-    a soft-finger lane of tests/test_solver_accuracy.py that this one accepts)."""
+def polish(lp, x, y, lower, upper, tol, ratios=RATIOS):
+    """(x, y, accepted) from an approximate primal-dual point (unscaled LP)."""
     best = None
     for ratio in ratios:
-        cand = polish_once(lp, x, y, lower, upper, tol, ratio, fused)
+        cand = polish_once(lp, x, y, lower, upper, tol, ratio)
         if best is None:
             best = cand
         else:
@@ -60,48 +43,41 @@ def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=False):
     return best
 
 
-def polish_once(lp, x, y, lower, upper, tol, ratio, fused=False):
+def polish_once(lp, x, y, lower, upper, tol, ratio):
     """One polish attempt with active rows: dual > ratio * slack (normalised)."""
     A, b, c = lp.A, lp.b, lp.c
     m, n = A.shape
-
-    def mv(M, v):
-        return dense.matvec(M, v, fused)
-
-    def rmv(M, v):
-        return dense.rmatvec(M, v, fused)
-
     dtype = A.dtype
     eye = jnp.eye(n, dtype=dtype)
     has_lower, has_upper = jnp.isfinite(lower), jnp.isfinite(upper)
     A_ext = jnp.concatenate([A, -eye, eye])
     b_ext = jnp.concatenate([b, jnp.where(has_lower, -lower, 0.0), jnp.where(has_upper, upper, 0.0)])
     enabled = jnp.concatenate([jnp.ones(m, bool), has_lower, has_upper])
-    lam = c + rmv(A, y)
+    lam = c + A.T @ y
     y_ext = jnp.concatenate([y, jnp.where(has_lower, jnp.maximum(lam, 0.0), 0.0),
                              jnp.where(has_upper, jnp.maximum(-lam, 0.0), 0.0)])
     row_norm = jnp.linalg.norm(A_ext, axis=1)
     safe_norm = jnp.where(row_norm > 0, row_norm, 1.0)
-    slack = (b_ext - mv(A_ext, x)) / safe_norm
+    slack = (b_ext - A_ext @ x) / safe_norm
     active = enabled & (row_norm > 0) & (y_ext * safe_norm > ratio * slack)
 
     M = A_ext * active[:, None]
     rcond = 1e-7 if dtype == jnp.float64 else 1e-3
-    gram_inverse = _gram_inverse(M, rcond, fused)
-    residual = mv(M, x) - b_ext * active
-    x_p = x - gram_inverse(rmv(M, residual))  # least-norm move onto the active rows
+    gram_pinv = _gram_pinv(M, rcond)
+    residual = M @ x - b_ext * active
+    x_p = x - gram_pinv @ (M.T @ residual)  # least-norm move onto the active rows
     y_s = y_ext * active
-    dual_residual = c + rmv(M, y_s)
-    y_p = y_s - mv(M, gram_inverse(dual_residual))  # least-norm fix of A_S^T y = -c
+    dual_residual = c + M.T @ y_s
+    y_p = y_s - M @ (gram_pinv @ dual_residual)  # least-norm fix of A_S^T y = -c
 
     scale_b = 1.0 + jnp.max(jnp.abs(b))
     scale_c = 1.0 + jnp.max(jnp.abs(c))
-    primal_ok = (jnp.max(mv(A, x_p) - b) <= tol * scale_b) & jnp.all(
+    primal_ok = (jnp.max(A @ x_p - b) <= tol * scale_b) & jnp.all(
         jnp.where(has_lower, x_p >= lower - tol * (1 + jnp.abs(lower)), True)) & jnp.all(
         jnp.where(has_upper, x_p <= upper + tol * (1 + jnp.abs(upper)), True))
     dual_ok = (jnp.min(y_p) >= -tol * (1.0 + jnp.max(jnp.abs(y_p))))
     y_p = jnp.maximum(y_p, 0.0)
-    stationary = jnp.max(jnp.abs(c + rmv(A_ext, y_p))) <= tol * scale_c
+    stationary = jnp.max(jnp.abs(c + A_ext.T @ y_p)) <= tol * scale_c
     pobj = c @ x_p
     gap_ok = jnp.abs(pobj + jnp.where(enabled, b_ext, 0.0) @ y_p) <= tol * (1.0 + jnp.abs(pobj))
     ok = primal_ok & dual_ok & stationary & gap_ok & jnp.all(jnp.isfinite(x_p))
