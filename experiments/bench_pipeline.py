@@ -25,7 +25,7 @@ Solvers, side by side in the same run: HiGHS one LP at a time on this
 machine's CPU (per-LP time from --highs-sample LPs), our PDHG in float64 and
 float32 (with polish), our batched interior-point method in float64 and float32
 (and in float64 with library linear algebra, `IPM(fused=False)`: jnp.linalg
-Cholesky and dots where the default unrolls them, `lp/dense.py`), and MPAX's
+Cholesky and dots where the default unrolls them, `dense.py`), and MPAX's
 r2HPDHG vmapped (float64, eps 1e-6; up to --mpax-max LPs, its per-LP time is
 reported as measured). Accuracy: max |rho - rho_HiGHS| / max(1, |rho_HiGHS|)
 over the sample HiGHS solved, and the fraction of lanes whose LP status agrees.

@@ -10,8 +10,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .types import ContactModel
+from . import dense
+from .types import Array, ContactModel, pytree_dataclass
 
 # G counts as rank-deficient when sigma_min / sigma_max is below this.
 RANK_RTOL = 1e-9
@@ -41,35 +43,78 @@ def grasp_matrix(position, normal, model: ContactModel):
     return jnp.transpose(blocks, (1, 0, 2)).reshape(6, -1)
 
 
-def null_space(G):
-    """Orthonormal basis E (nc r, nc r - 6) of null(G), with G E = 0, E^T E = I.
+@pytree_dataclass
+class GraspFactors:
+    """G+, E and the rank flag of one G, from one factorisation (`factor`)."""
 
-    Also returns whether G has full row rank 6 (else the contact set cannot
-    balance every external wrench and is reported as invalid input).
+    pinv: Array  # (nc r, 6) G+ = G^T (G G^T)^-1 (G of full row rank)
+    null_basis: Array  # (nc r, nc r - 6) E: G E = 0, E^T E = I
+    full_rank: Array  # () sigma_min(G) > RANK_RTOL sigma_max(G)
+
+
+def factor(G) -> GraspFactors:
+    """G+ and E of (7) from one Householder QR of G^T (`dense.householder_qr`).
+
+    G^T = Q [R; 0] with Q = [Q1 Q2]: E = Q2 spans null(G) and G+ = Q1 R^-T is
+    the Moore-Penrose pseudo-inverse of a G of full row rank. The singular
+    values of G are those of R: the rank flag compares sigma_max(R) with
+    sigma_min(R) = 1 / sigma_max(R^-1) (spectral norms, `dense.spectral_norm`,
+    accurate to float64 relative precision also for an ill-conditioned R).
+    For a rank-deficient G (flagged; such a grasp is invalid input) the
+    diagonal of R is floored, so that G+ is large but finite.
+
+    Derivatives (custom JVP): dE = -G+ dG E (E moves with null(G) and does
+    not rotate within it, E^T dE = 0; rho* depends on E only through its
+    span, so any smooth basis gives the same gradient), and for full row rank
+    dG+ = E E^T dG^T G+^T G+ - G+ dG G+. The rank flag has no derivative.
     """
-    s = jnp.linalg.svd(jax.lax.stop_gradient(G), compute_uv=False)
-    return null_basis(G), s[-1] > RANK_RTOL * s[0]
+    pinv, E, full_rank = _factor(G)
+    return GraspFactors(pinv=pinv, null_basis=E, full_rank=full_rank)
 
 
 @jax.custom_jvp
-def null_basis(G):
-    """E from the SVD of G. Its derivative is dE = -G+ dG E: the basis moves
-    with null(G) and does not rotate within it (E^T dE = 0), which keeps
-    G E = 0 and E^T E = I to first order. (Any smooth basis gives the same
-    rho*, which depends on E only through its span.)"""
-    _, _, vt = jnp.linalg.svd(G, full_matrices=True)
-    return vt[G.shape[0]:].T
+def _factor(G):
+    rows = G.shape[0]
+    Q, R = dense.householder_qr(G.T)
+    diag = jnp.diagonal(R)
+    scale = jnp.max(jnp.abs(diag))
+    floor = jnp.finfo(G.dtype).eps * jnp.where(scale > 0, scale, 1.0)
+    safe = jnp.where(jnp.abs(diag) > floor, diag, jnp.where(diag >= 0, floor, -floor))
+    R = R - jnp.diag(diag) + jnp.diag(safe)
+    inverse = dense.upper_triangular_solve(R, jnp.eye(rows, dtype=G.dtype))  # R^-1
+    pinv = dense.upper_triangular_solve(R, Q[:, :rows].T).T  # Q1 R^-T
+    # sigma_max(R) and 1 / sigma_min(R) = sigma_max(R^-1), in one vmapped call.
+    sigma_max, inverse_norm = jax.vmap(dense.spectral_norm)(jnp.stack([R, inverse]))
+    # sigma_min / sigma_max > RANK_RTOL, with sigma_min = 1 / ||R^-1||.
+    full_rank = jnp.all(jnp.abs(diag) > floor) & (inverse_norm * sigma_max * RANK_RTOL < 1.0)
+    return pinv, Q[:, rows:], full_rank
 
 
-@null_basis.defjvp
-def _null_basis_jvp(primals, tangents):
+@_factor.defjvp
+def _factor_jvp(primals, tangents):
     (G,), (dG,) = primals, tangents
-    E = null_basis(G)
-    return E, -jnp.linalg.pinv(G) @ (dG @ E)
+    pinv, E, full_rank = _factor(G)
+    dE = -pinv @ (dG @ E)
+    dpinv = E @ (E.T @ (dG.T @ (pinv.T @ pinv))) - pinv @ (dG @ pinv)
+    return (pinv, E, full_rank), (dpinv, dE, np.zeros((), jax.dtypes.float0))
+
+
+def null_space(G):
+    """Orthonormal basis E (nc r, nc r - 6) of null(G), with G E = 0, E^T E = I,
+    and whether G has full row rank 6 (else the contact set cannot balance
+    every external wrench and is reported as invalid input). From `factor`."""
+    factors = factor(G)
+    return factors.null_basis, factors.full_rank
+
+
+def null_basis(G):
+    """E of `factor` (with its derivative dE = -G+ dG E)."""
+    return factor(G).null_basis
 
 
 def pseudo_inverse(G):
-    """Moore-Penrose pseudo-inverse G+ (nc r, 6)."""
+    """Moore-Penrose pseudo-inverse G+ (nc r, 6) of any G (library SVD; the
+    pipeline takes G+ from `factor`, equal for a G of full row rank)."""
     return jnp.linalg.pinv(G)
 
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from . import friction
-from .lp import dense
+from . import dense
 from .types import (Array, ContactModel, Formulation, GraspProblem, NmuFriction,
                     pytree_dataclass)
 

@@ -225,10 +225,10 @@ def validity(problem: GraspProblem, full_rank):
 
 
 def grasp_terms(problem: GraspProblem):
-    """G+, E and the rank flag of the problem's contacts."""
+    """G+, E and the rank flag of the problem's contacts (one factorisation of G)."""
     G = grasp.grasp_matrix(problem.contacts.position, problem.contacts.normal, problem.model)
-    E, full_rank = grasp.null_space(G)
-    return grasp.pseudo_inverse(G), E, full_rank
+    factors = grasp.factor(G)
+    return factors.pinv, factors.null_basis, factors.full_rank
 
 
 def build_program(problem: GraspProblem) -> GraspProgram:

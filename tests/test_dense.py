@@ -1,4 +1,4 @@
-"""lp/dense.py: the unrolled small linear algebra against numpy (float64) and
+"""dense.py: the unrolled small linear algebra against numpy (float64) and
 finite differences."""
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp.lp import dense
+from jaxgrasp import dense
 
 
 def spd(rng, batch, n):
@@ -80,3 +80,29 @@ def test_spectral_norm_gradient():
     np.testing.assert_allclose(jax.grad(dense.spectral_norm)(Y),
                                jax.grad(lambda Z: jnp.linalg.norm(Z, 2))(Y), atol=1e-12)
     np.testing.assert_array_equal(jax.grad(dense.spectral_norm)(jnp.zeros((3, 3))), 0.0)
+
+
+@pytest.mark.parametrize("m,n", [(6, 6), (9, 6), (12, 6), (20, 6)])
+def test_householder_qr_matches_numpy(m, n):
+    rng = np.random.default_rng(m)
+    A = rng.normal(size=(32, m, n))
+    A[0, :, 2] = 0.0  # a zero column: the identity reflection
+    A[1, :, 3] = A[1, :, 1]  # a repeated column
+    Q, R = jax.vmap(dense.householder_qr)(jnp.asarray(A))
+    Q, R = np.asarray(Q), np.asarray(R)
+    np.testing.assert_allclose(Q @ np.swapaxes(Q, 1, 2), np.broadcast_to(np.eye(m), Q.shape),
+                               atol=1e-14)
+    np.testing.assert_allclose(Q[:, :, :n] @ R, A, atol=1e-13)
+    np.testing.assert_allclose(np.tril(R, -1), 0.0, atol=0)
+    np.testing.assert_allclose(np.swapaxes(Q[:, :, n:], 1, 2) @ A, 0.0, atol=1e-13)
+    # R is unique up to the signs of its rows (full column rank lanes).
+    R_np = np.linalg.qr(A[2:], mode="r")
+    np.testing.assert_allclose(np.abs(R[2:]), np.abs(R_np), rtol=1e-10, atol=1e-12)
+
+
+def test_upper_triangular_solve_matches_numpy():
+    rng = np.random.default_rng(3)
+    R = np.triu(rng.normal(size=(16, 6, 6))) + 3.0 * np.eye(6)
+    rhs = rng.normal(size=(16, 6, 9))
+    got = jax.vmap(dense.upper_triangular_solve)(jnp.asarray(R), jnp.asarray(rhs))
+    np.testing.assert_allclose(got, np.linalg.solve(R, rhs), rtol=1e-11, atol=1e-12)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import LP, Array, pytree_dataclass
-from . import dense
+from .. import dense
 from .pdhg import _bucket, _take, prepare
 from .polish import polish
 from .solution import LPSolution, LPStatus

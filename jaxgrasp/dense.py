@@ -98,6 +98,10 @@ def jacobi_sweeps(n: int) -> int:
     return 4 if n <= 3 else n + 1
 
 
+# Largest n whose Jacobi sweep is written in scalars (fastest; the graph grows as n^4).
+SCALAR_JACOBI_MAX = 4
+
+
 def symmetric_eigenvalues(S, sweeps=None):
     """Eigenvalues (n,) of a small symmetric S by cyclic Jacobi rotations, unrolled.
 
@@ -111,15 +115,18 @@ def symmetric_eigenvalues(S, sweeps=None):
     sweeps = jacobi_sweeps(n) if sweeps is None else sweeps
     tiny = jnp.finfo(S.dtype).tiny
 
-    def sweep(_, M):
+    def rotation(apq, app, aqq):
+        d = aqq - app
+        sign = jnp.where(d >= 0, 1.0, -1.0)
+        t = 2.0 * apq * sign / (jnp.abs(d) + jnp.sqrt(d * d + 4.0 * apq * apq + tiny))
+        c = 1.0 / jnp.sqrt(1.0 + t * t)
+        return c, t * c
+
+    def scalar_sweep(_, M):  # n <= SCALAR_JACOBI_MAX: entries as scalars
         A = [[M[i, j] for j in range(n)] for i in range(n)]
         for p in range(n - 1):
             for q in range(p + 1, n):
-                apq, d = A[p][q], A[q][q] - A[p][p]
-                sign = jnp.where(d >= 0, 1.0, -1.0)
-                t = 2.0 * apq * sign / (jnp.abs(d) + jnp.sqrt(d * d + 4.0 * apq * apq + tiny))
-                c = 1.0 / jnp.sqrt(1.0 + t * t)
-                s = t * c
+                c, s = rotation(A[p][q], A[p][p], A[q][q])
                 # A <- R^T A R with the rotation R in the (p, q) plane.
                 for k in range(n):
                     akp, akq = A[k][p], A[k][q]
@@ -129,6 +136,17 @@ def symmetric_eigenvalues(S, sweeps=None):
                     A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
         return jnp.stack([jnp.stack(row) for row in A])
 
+    def row_sweep(_, M):  # larger n: whole rows and columns (a graph that compiles fast)
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                c, s = rotation(M[p, q], M[p, p], M[q, q])
+                cp, cq = M[:, p], M[:, q]
+                M = M.at[:, p].set(c * cp - s * cq).at[:, q].set(s * cp + c * cq)
+                rp, rq = M[p], M[q]
+                M = M.at[p].set(c * rp - s * rq).at[q].set(s * rp + c * rq)
+        return M
+
+    sweep = scalar_sweep if n <= SCALAR_JACOBI_MAX else row_sweep
     # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
     M = jax.lax.fori_loop(0, sweeps, sweep, S)
     return jnp.diagonal(M)
@@ -145,3 +163,53 @@ def spectral_norm(X, sweeps=None):
     top = jnp.max(symmetric_eigenvalues(gram, sweeps))
     positive = top > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), 0.0)
+
+
+def householder_qr(A):
+    """Full QR of a small m x n A (m >= n) by Householder reflections.
+
+    Returns Q (m, m) orthogonal and R (n, n) upper triangular with
+    A = Q[:, :n] R; the last m - n columns of Q span the orthogonal complement
+    of A's columns. Each reflection H = I - beta v v^T takes the column below
+    the diagonal to alpha e_1 with alpha = -sgn(x_1) ||x|| (no cancellation,
+    sgn(0) = 1); a zero column gives beta = 0 (H = I). The loop over the n
+    reflections is unrolled, each a rank-1 update of a static block, so vmap
+    makes the factorisation a chain of elementwise operations on the batch
+    (no library call); a graph in whole rows, not scalars, compiles fast.
+    """
+    m, n = A.shape
+    if m < n:
+        raise ValueError(f"householder_qr: expected rows >= columns, got shape {A.shape}")
+    reflectors = []
+    for k in range(n):
+        x = A[k:, k]
+        norm_sq = jnp.sum(x * x)
+        nonzero = norm_sq > 0
+        norm = jnp.sqrt(jnp.where(nonzero, norm_sq, 1.0))
+        alpha = jnp.where(nonzero, -jnp.where(x[0] >= 0, 1.0, -1.0) * norm, 0.0)
+        v = x.at[0].add(-alpha)
+        beta = jnp.where(nonzero, 2.0 / jnp.where(nonzero, jnp.sum(v * v), 1.0), 0.0)
+        reflectors.append((v, beta))
+        block = A[k:, k:]
+        A = A.at[k:, k:].set(block - beta * v[:, None] * jnp.sum(v[:, None] * block, axis=0))
+    # Q = H_1 ... H_n I, applied from the last reflection back (rows and columns
+    # below k of the partial product are those of I).
+    Q = jnp.eye(m, dtype=A.dtype)
+    for k in reversed(range(n)):
+        v, beta = reflectors[k]
+        block = Q[k:, k:]
+        Q = Q.at[k:, k:].set(block - beta * v[:, None] * jnp.sum(v[:, None] * block, axis=0))
+    return Q, jnp.triu(A[:n])
+
+
+def upper_triangular_solve(R, rhs):
+    """Solve R X = rhs for an upper triangular n x n R and rhs (n, k), unrolled
+    back substitution."""
+    n = R.shape[0]
+    X = [None] * n
+    for i in reversed(range(n)):
+        acc = rhs[i]
+        for k in range(i + 1, n):
+            acc = acc - R[i, k] * X[k]
+        X[i] = acc / R[i, i]
+    return jnp.stack(X)
