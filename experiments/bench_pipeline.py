@@ -14,12 +14,14 @@ jax.block_until_ready; for B above --chunk the work runs in chunks and the
 times add up):
 
   contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX)
-  G, E       grasp matrix, pseudo-inverse, null basis E
-  margins    the uncertainty margins (8)-(28)
+  G, E       grasp matrix, pseudo-inverse, null basis E (`grasp.factor`: one
+             Householder QR), beside the three SVDs it replaced
+  margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone
   LP         the whole collapsed LP (29) (includes G, E and margins)
   solve      each LP solver on those LPs
   gradient   d rho*/dq (envelope theorem through the LP value, batched)
-  end to end postures -> statuses and verified rho* (jaxgrasp.solve, with phase 1)
+  end to end postures -> statuses and verified rho* (jaxgrasp.solve, with phase 1);
+             then one chunk again under cProfile (the host functions by own time)
 
 Solvers, side by side in the same run: HiGHS one LP at a time on this
 machine's CPU (per-LP time from --highs-sample LPs), our PDHG in float64 and
@@ -36,9 +38,12 @@ and prints a table.
 """
 
 import argparse
+import cProfile
+import io
 import json
 import pathlib
 import platform
+import pstats
 import sys
 import time
 
@@ -49,7 +54,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgrasp import candidates, contacts, margins, objects, program, table2  # noqa: E402
+from jaxgrasp import candidates, contacts, grasp, margins, objects, program, table2  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
@@ -188,13 +193,17 @@ def run_case(name, hand, sizes, args, rows, save, device):
         return contacts.grasp_problem(c, hand, batch=c.position.shape[0], **settings)
 
     ge = jax.jit(jax.vmap(program.grasp_terms))
+    ge_svd = jax.jit(jax.vmap(grasp_terms_svd))
+    jacobian_margin = jax.jit(jax.vmap(lambda p: margins.jacobian_uncertainty(
+        p.contacts.jacobian, p.contacts.jacobian_dq, p.contacts.joint_mask, p.p_max_object,
+        p.p_max_finger)))
     margin = jax.jit(jax.vmap(lambda p: margins.compute_margins(p, program.grasp_terms(p)[0])))
     assemble = jax.jit(jax.vmap(program.build_program))
 
     def lp_of(q):
         return assemble(problem_of(contacts_of(q))).lp
 
-    ipm = IPM()
+    ipm = dict(SOLVERS)["ipm f64"]  # the gradient's and end to end's reference
 
     @jax.jit
     def gradient(q):
@@ -218,8 +227,12 @@ def run_case(name, hand, sizes, args, rows, save, device):
         sub = jax.tree_util.tree_map(lambda a: a[:chunk], problem)
         _, t = timed(ge, sub)
         row["stages_s"]["G, E"] = t * size / chunk
+        _, t = timed(ge_svd, sub)
+        row["stages_s"]["G, E by three SVDs (before grasp.factor)"] = t * size / chunk
         _, t = timed(margin, sub)
         row["stages_s"]["margins (with G+)"] = t * size / chunk
+        _, t = timed(jacobian_margin, sub)
+        row["stages_s"]["margins: Jacobian part (26)"] = t * size / chunk
         lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, q, chunk)
         row["stages_s"]["LP (with G, E, margins)"] -= row["stages_s"]["contacts"]
         row["lp_shape"] = list(lp.A.shape[1:])
@@ -273,6 +286,15 @@ def run_case(name, hand, sizes, args, rows, save, device):
                 out = whole(part)
                 statuses.append(np.asarray(out.status)[:real])
                 seconds += time.perf_counter() - t0
+            profile = cProfile.Profile()
+            profile.enable()
+            whole(_pad(jnp.asarray(q), 0, chunk, size)[0]).status
+            profile.disable()
+            text = io.StringIO()
+            pstats.Stats(profile, stream=text).sort_stats("tottime").print_stats(14)
+            row["end_to_end_profile"] = [line for line in text.getvalue().splitlines()
+                                         if line.strip()][-16:]
+            print("\n".join(row["end_to_end_profile"]), flush=True)
             row["end_to_end"] = {"solver": fastest["solver"], "seconds": seconds,
                                  "postures_per_s": size / seconds,
                                  "statuses": {int(k): int(v) for k, v in zip(
@@ -281,6 +303,15 @@ def run_case(name, hand, sizes, args, rows, save, device):
         rows.append(row)
         save()
         print(format_row(row), flush=True)
+
+
+def grasp_terms_svd(problem):
+    """G+, E and the rank flag as the pipeline computed them before `grasp.factor`
+    (three SVDs of G), for the side-by-side timing."""
+    G = grasp.grasp_matrix(problem.contacts.position, problem.contacts.normal, problem.model)
+    s = jnp.linalg.svd(G, compute_uv=False)
+    E = jnp.linalg.svd(G, full_matrices=True)[2][G.shape[0]:].T
+    return jnp.linalg.pinv(G), E, s[-1] > grasp.RANK_RTOL * s[0]
 
 
 def _pad(tree, start, chunk, size):

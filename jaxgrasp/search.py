@@ -51,7 +51,7 @@ import numpy as np
 import optax
 
 from . import contacts as contacts_lib
-from . import devices
+from . import devices, lanes
 from . import hand as hand_lib
 from . import ik, objects
 from .lp import PDHG
@@ -396,11 +396,6 @@ def _final_geometry(hand, obj, target: Target, object_pose, s: SearchSettings, v
 _final_geometry_jit = jax.jit(_final_geometry, static_argnames=("target", "s"))
 
 
-def _bucket(n: int, k: int) -> int:
-    """Padded batch size: a power of two (few compilations), a multiple of k devices."""
-    return devices.round_up(1 << max(0, int(np.ceil(np.log2(max(n, 1))))), k)
-
-
 def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
            settings: SearchSettings = SearchSettings(), *,
            object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> SearchResult:
@@ -424,7 +419,7 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     variables = {"q": q0}
     if settings.optimise_pose:
         variables["pose"] = np.zeros((n, 6))
-    variables, _ = devices.pad_batch(variables, _bucket(n, devices.multiple(mesh)))
+    variables, _ = devices.pad_batch(variables, lanes.bucket(n, devices.multiple(mesh)))
     variables = devices.shard(jax.tree_util.tree_map(jnp.asarray, variables), mesh)
     shared = devices.replicate((hand, obj, object_pose), mesh)
     clock = time.perf_counter()

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import lanes as lane_lib
 from . import margins as margins_lib
 from .lp import HiGHS, LPSolution, LPStatus
 from .program import GraspProgram, build_program
@@ -107,6 +108,53 @@ def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_
     status[~feasible] = Status.FRICTION_INFEASIBLE
     status[~valid] = Status.INVALID_INPUT
     return status
+
+
+def phase_one(solver, lp: LP, lanes) -> np.ndarray:
+    """Phase-1 violation t* (`feasibility_lp`) of the grasp LPs where `lanes` is
+    True (NaN elsewhere, and where phase 1 did not converge).
+
+    In a batch, only those lanes are solved, gathered into a padded
+    sub-batch (`lanes.pick`): they are usually a few per cent of it.
+    """
+    lanes = np.asarray(lanes, bool)
+    batched = lanes.ndim == 1
+    if batched:
+        picked, padded = lane_lib.pick(lanes)
+        lp = lane_lib.take(lp, padded)
+        mask = np.arange(padded.size) < picked.size
+    else:
+        mask = lanes
+    phase1 = feasibility_lp(lp)
+    lower, upper = feasibility_bounds(phase1)
+    p1 = solver.solve(phase1, mask=mask, lower=lower, upper=upper)
+    p1_status, p1_value = np.asarray(p1.status), np.asarray(p1.objective, dtype=float)
+    # Phase 1 is feasible and bounded by construction: a lane the solver did
+    # not finish (or, in float32, misread as infeasible) is re-solved by the
+    # float64 IPM.
+    again = mask & (p1_status != LPStatus.OPTIMAL)
+    chosen = solver.choose(phase1) if hasattr(solver, "choose") else solver
+    if np.any(again) and not getattr(chosen, "answers_are_final", False):
+        from .lp import IPM
+        p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
+                         mask=again, lower=lower, upper=upper)
+        p1_status = np.where(again, np.asarray(p2.status), p1_status)
+        p1_value = np.where(again, np.asarray(p2.objective), p1_value)
+    p1_value = np.where(p1_status == LPStatus.OPTIMAL, p1_value, np.nan)
+    if not batched:
+        return p1_value
+    out = np.full(lanes.shape, np.nan)
+    out[picked] = p1_value[:picked.size]
+    return out
+
+
+@jax.jit
+def _hide_unsolved(readout: Readout, solved):
+    """NaN in every field of the grasps without a solution (on the device)."""
+    def hide(a):
+        shape = solved.shape + (1,) * (a.ndim - solved.ndim)
+        return jnp.where(solved.reshape(shape), a, jnp.nan)
+    return jax.tree_util.tree_map(hide, readout)
 
 
 @pytree_dataclass
@@ -207,36 +255,14 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     violation = np.where(mask, 0.0, np.nan)
     retry = mask & (lp_status != LPStatus.OPTIMAL)
     if np.any(retry):
-        phase1 = feasibility_lp(program.lp)
-        lower, upper = feasibility_bounds(phase1)
-        p1 = solver.solve(phase1, mask=retry, lower=lower, upper=upper)
-        p1_status, p1_value = np.asarray(p1.status), np.asarray(p1.objective, dtype=float)
-        # Phase 1 is feasible and bounded by construction: a lane the solver did
-        # not finish (or, in float32, misread as infeasible) is re-solved by the
-        # float64 IPM.
-        again = retry & (p1_status != LPStatus.OPTIMAL)
-        chosen = solver.choose(phase1) if hasattr(solver, "choose") else solver
-        if np.any(again) and not getattr(chosen, "answers_are_final", False):
-            from .lp import IPM
-            p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
-                             mask=again, lower=lower, upper=upper)
-            p1_status = np.where(again, np.asarray(p2.status), p1_status)
-            p1_value = np.where(again, np.asarray(p2.objective), p1_value)
-        p1_value = np.where(p1_status == LPStatus.OPTIMAL, p1_value, np.nan)
-        violation = np.where(retry, p1_value, violation)
-    scale = 1.0 + np.max(np.abs(np.asarray(program.lp.b)), axis=-1)
-    x = jnp.asarray(np.nan_to_num(np.asarray(lp_solution.x)))
+        violation = np.where(retry, phase_one(solver, program.lp, retry), violation)
+    scale = 1.0 + np.asarray(jnp.max(jnp.abs(program.lp.b), axis=-1))
+    x = jnp.nan_to_num(jnp.asarray(lp_solution.x))
     readout = (_read_batch if batched else _read_one)(problem, program, x)
-    status = grasp_status(valid, feasible, lp_status, readout.rho, violation,
+    status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
                           VIOLATION_TOL * scale)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
-
-    def hide_unsolved(a):
-        a = np.asarray(a, dtype=float)
-        shape = solved.shape + (1,) * (a.ndim - solved.ndim)
-        return np.where(solved.reshape(shape), a, np.nan)
-
-    readout = jax.tree_util.tree_map(hide_unsolved, readout)
+    readout = _hide_unsolved(readout, jnp.asarray(solved))
     return GraspSolution(status=status if batched else status.reshape(()),
                          violation=violation if batched else violation.reshape(()),
                          readout=readout, margins=program.margins, lp=lp_solution,

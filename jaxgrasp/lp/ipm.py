@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import LP, Array, pytree_dataclass
-from .. import dense
-from .pdhg import _bucket, _take, prepare
+from .. import dense, lanes
+from .pdhg import prepare
 from .polish import polish
 from .solution import LPSolution, LPStatus
 
@@ -256,13 +256,11 @@ class IPM:
             capped = mask & (np.asarray(out.status) == int(LPStatus.NOT_CONVERGED)) & (
                 np.asarray(out.iterations) >= first)
             if capped.any():
-                picked = np.flatnonzero(capped)
-                padded = jnp.asarray(np.resize(picked, _bucket(picked.size)))
-                sub = _solve_batch(self, _take(lp, padded), _take(lower, padded),
-                                   _take(upper, padded), jnp.ones(padded.size, bool),
+                picked, padded = lanes.pick(capped)
+                sub = _solve_batch(self, lanes.take(lp, padded), lanes.take(lower, padded),
+                                   lanes.take(upper, padded), jnp.ones(padded.size, bool),
                                    self.max_iters)
-                lanes = jnp.asarray(picked)
-                out = jax.tree_util.tree_map(lambda full, part: full.at[lanes].set(
+                out = jax.tree_util.tree_map(lambda full, part: full.at[picked].set(
                     part[:picked.size].astype(full.dtype)), out, sub)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import devices
+from .. import devices, lanes
 from ..types import LP, Array, pytree_dataclass
 from .polish import polish
 from .solution import LPSolution, LPStatus
@@ -384,14 +384,14 @@ class PDHG:
         # Lanes that are skipped start done.
         state = state.replace(done=state.done | devices.shard(jnp.asarray(~mask), mesh))
         active = np.flatnonzero(mask)
-        size = devices.round_up(_bucket(active.size), k)
+        size = lanes.bucket(active.size, k)
         while active.size:
             # Compact only when the running lanes fit a bucket 8 times smaller
             # (each bucket size is one compilation).
-            while size >= 8 * devices.round_up(_bucket(active.size), k):
+            while size >= 8 * lanes.bucket(active.size, k):
                 size = devices.round_up(size // 8, k)
             idx = np.concatenate([active, np.full(size - active.size, active[0])])
-            take = functools.partial(_take, idx=jnp.asarray(idx))
+            take = functools.partial(lanes.take, idx=idx)
             sub = _run_batch(self, *devices.shard(
                 (take(lp), take(scaled), take(state), take(lower), take(upper)), mesh))
             keep = jnp.asarray(idx[:active.size])
@@ -409,16 +409,15 @@ class PDHG:
             # The rescue runs in the widest float available: an IPM squares
             # condition numbers, and float32 is not enough for it.
             wide = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-            picked = np.flatnonzero(crossed)
-            padded = jnp.asarray(np.resize(picked, _bucket(picked.size)))  # few compilations
-            lanes = jnp.asarray(picked)
+            picked, padded = lanes.pick(crossed)
             sub = IPM(dtype=jnp.dtype(wide).name).solve(
-                _take(lp, padded), lower=_take(lower, padded), upper=_take(upper, padded))
+                lanes.take(lp, padded), lower=lanes.take(lower, padded),
+                upper=lanes.take(upper, padded))
             sub = jax.tree_util.tree_map(lambda a: a[:picked.size], sub)
-            x = x.at[lanes].set(sub.x.astype(x.dtype))
-            y = y.at[lanes].set(sub.y.astype(y.dtype))
-            obj = obj.at[lanes].set(sub.objective.astype(obj.dtype))
-            status, polished = status.at[lanes].set(sub.status), polished.at[lanes].set(
+            x = x.at[picked].set(sub.x.astype(x.dtype))
+            y = y.at[picked].set(sub.y.astype(y.dtype))
+            obj = obj.at[picked].set(sub.objective.astype(obj.dtype))
+            status, polished = status.at[picked].set(sub.status), polished.at[picked].set(
                 sub.polished)
         status = jnp.where(jnp.asarray(mask), status, int(LPStatus.SKIPPED))
         out = _solution(x, y, obj, status, state, polished).replace(
@@ -435,13 +434,6 @@ def _solution(x, y, obj, status, st, polished):
                       gap=st.gap, polished=polished, crossover=jnp.zeros_like(polished))
 
 
-def _bucket(n: int) -> int:
-    """The power of two at or above n (sub-batch sizes; few compilations)."""
-    return 1 << max(0, int(np.ceil(np.log2(n))))
-
-
-def _take(tree, idx):
-    return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=0), tree)
 
 
 @functools.partial(jax.jit, static_argnums=0)

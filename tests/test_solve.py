@@ -1,0 +1,63 @@
+"""solve(): phase 1 on the compacted lanes, statuses and the hidden fields of
+unsolved grasps; lanes.py, the compaction helpers."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxgrasp import lanes
+from jaxgrasp.lp import IPM, HiGHS, LPStatus
+from jaxgrasp.program import build_program
+from jaxgrasp.solve import feasibility_bounds, feasibility_lp, phase_one, solve
+from jaxgrasp.types import Status
+
+from conftest import random_grasp_batch
+
+
+def test_bucket_and_pick():
+    assert [lanes.bucket(n) for n in (0, 1, 2, 3, 5, 64, 65)] == [1, 1, 2, 4, 8, 64, 128]
+    assert lanes.bucket(5, multiple=3) == 9
+    picked, padded = lanes.pick(np.array([False, True, False, True, True]))
+    np.testing.assert_array_equal(picked, [1, 3, 4])
+    np.testing.assert_array_equal(padded, [1, 3, 4, 1])
+    rows = lanes.take({"a": np.arange(10.0).reshape(5, 2)}, padded)["a"]
+    np.testing.assert_array_equal(rows, [[2, 3], [6, 7], [8, 9], [2, 3]])
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return random_grasp_batch("fpc", 3, 24, 777)
+
+
+def test_phase_one_solves_only_the_chosen_lanes(batch):
+    lp = jax.vmap(build_program)(batch).lp
+    chosen = np.zeros(24, bool)
+    chosen[[1, 4, 5, 17, 23]] = True
+    got = phase_one(IPM(), lp, chosen)
+    assert np.all(np.isnan(got[~chosen]))
+    # Each chosen lane alone, by HiGHS: the same violation t*.
+    for i in np.flatnonzero(chosen):
+        one = feasibility_lp(jax.tree_util.tree_map(lambda a: np.asarray(a[i]), lp))
+        lower, upper = feasibility_bounds(one)
+        ref = HiGHS().solve(one, lower=lower, upper=upper)
+        assert int(ref.status) == LPStatus.OPTIMAL
+        np.testing.assert_allclose(got[i], float(ref.objective), rtol=1e-7, atol=1e-9)
+
+
+def test_solve_batch_matches_single_grasps_and_hides_unsolved(batch):
+    out = solve(batch, solver=IPM())
+    status = np.asarray(out.status)
+    assert np.sum(status == Status.FRICTION_INFEASIBLE) >= 2  # phase 1 ran on some lanes
+    solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+    wrenches = np.asarray(out.readout.contact_wrenches)
+    assert np.all(np.isfinite(wrenches[solved])) and np.all(np.isnan(wrenches[~solved]))
+    for i in (0, 3, 11, 20):
+        one = solve(jax.tree_util.tree_map(lambda a: a[i], batch))  # HiGHS, one grasp
+        assert int(one.status) == status[i]
+        if solved[i]:
+            np.testing.assert_allclose(float(out.rho[i]), float(one.rho), rtol=1e-7)
+        else:
+            assert np.isnan(float(out.rho[i])) and np.isnan(float(one.rho))
+        if not np.isnan(float(one.violation)):
+            np.testing.assert_allclose(out.violation[i], float(one.violation), rtol=1e-6,
+                                       atol=1e-9)
