@@ -184,8 +184,9 @@ def test_ipm_non_finite_and_masked_lanes_do_not_hold_up_the_batch():
 
 
 def test_ipm_lane_compaction_gives_the_uncompacted_answers():
-    """Lanes capped at round_iters are re-solved with max_iters: the same points
-    as one run of max_iters (here round_iters = 3 caps every lane)."""
+    """Lanes still running after a round of round_iters go on from where they
+    stopped in a compacted sub-batch: the same points as one uncompacted run
+    (here round_iters = 3 stops every lane several times)."""
     lp = random_lp(13, batch=5)
     compacted, whole = IPM(round_iters=3).solve(lp), IPM(round_iters=80).solve(lp)
     np.testing.assert_array_equal(compacted.status, whole.status)

@@ -13,8 +13,9 @@ Termination uses the relative KKT criterion of `pdhg.kkt` with eps_abs,
 eps_rel; primal infeasibility is certified by a Farkas test on y / max(y)
 (y >= 0, A^T y ~ 0, b.y < 0), dual infeasibility by a ray test on x.
 Kernels are for one LP, vmapped; lanes freeze when done, masked and
-non-finite lanes never start, and `IPM.solve` compacts the lanes still running
-after `round_iters` into a smaller batch. The n x n algebra is unrolled into
+non-finite lanes never start, and `IPM.solve` runs in rounds of `round_iters`
+iterations, after each of which the lanes still running continue in a
+smaller (compacted) batch. The n x n algebra is unrolled into
 elementwise arithmetic (`dense.py`; `fused=False`: library calls).
 """
 
@@ -64,8 +65,8 @@ class IPM:
     """Mehrotra predictor-corrector IPM, batched; immutable configuration.
 
     eps_abs, eps_rel: KKT tolerances (of the Ruiz-scaled LP, as PDHG's are of
-    the unscaled one); max_iters; round_iters: iterations of the whole batch
-    before the unfinished lanes are compacted (`solve`); step_fraction: fraction to the boundary;
+    the unscaled one); max_iters; round_iters: iterations per round, after
+    which the unfinished lanes are compacted and continue (`solve`); step_fraction: fraction to the boundary;
     ruiz_iters: equilibration passes before solving; mu_floor: stop (and
     polish) once the mean complementarity s.y/m falls below it (relative); regularization: relative diagonal added to the normal matrix;
     polish: finish with the active-set polish; dtype: "float64"/"float32";
@@ -77,7 +78,7 @@ class IPM:
     eps_abs: float | None = None  # default 1e-9 (float64), 1e-5 (float32)
     eps_rel: float | None = None
     max_iters: int = 80
-    round_iters: int = 24
+    round_iters: int = 8
     mu_floor: float | None = None  # default 1e-13 (float64), 1e-6 (float32)
     step_fraction: float = 0.995
     ruiz_iters: int = 10
@@ -185,6 +186,61 @@ class IPM:
                           primal_residual=primal, dual_residual=dual,
                           gap=jnp.abs(pobj - dobj), Ax=Ax, ATy=ATy)
 
+    def start_lane(self, lp: LP, lower=None, upper=None, active=True) -> "IPMLane":
+        """Scale one LP, add its bounds as rows and evaluate the starting point.
+
+        An inactive lane (active False) and a lane whose LP has non-finite
+        entries start done, so that they never iterate.
+        """
+        n = lp.c.shape[-1]
+        dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
+        lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
+        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else jnp.asarray(lower, dtype)
+        upper = jnp.full(n, jnp.inf, dtype) if upper is None else jnp.asarray(upper, dtype)
+        scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
+        ext = with_bound_rows(LP(c=scaled.c, A=scaled.A, b=scaled.b), scaled.lower, scaled.upper)
+        a_max = jnp.max(jnp.abs(ext.A))
+        finite = jnp.all(jnp.isfinite(ext.A)) & jnp.all(jnp.isfinite(ext.b)) & jnp.all(
+            jnp.isfinite(ext.c))
+        st = self._evaluate(ext, self.init(ext), a_max)
+        active = jnp.asarray(active)
+        st = st.replace(done=st.done | ~finite | ~active)
+        return IPMLane(lp=lp, lower=lower, upper=upper, row_scale=scaled.row_scale,
+                       col_scale=scaled.col_scale, ext=ext, a_max=a_max, finite=finite,
+                       active=active, state=st)
+
+    def iterate_lane(self, lane: "IPMLane", cap) -> "IPMLane":
+        """Iterate until done or until the lane's iteration count reaches cap
+        (a traced integer: one compilation serves every round)."""
+        def body(st):
+            new = self._evaluate(lane.ext, self._step(lane.ext, st), lane.a_max)
+            return jax.tree_util.tree_map(lambda o, nw: jnp.where(st.done, o, nw), st, new)
+
+        st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < cap), body, lane.state)
+        return lane.replace(state=st)
+
+    def finish_lane(self, lane: "IPMLane") -> LPSolution:
+        """Unscale, polish and report one lane."""
+        st, lp = lane.state, lane.lp
+        m = lp.b.shape[-1]
+        x, y = st.x * lane.col_scale, st.y[:m] * lane.row_scale
+        status, polished = st.status, jnp.zeros((), bool)
+        if self.polish:
+            # The polish keeps the library pseudo-inverse: a Tikhonov-shifted
+            # unrolled Cholesky, tried, rejected a lane of the accuracy test.
+            xp, yp, ok = polish(lp, x, y, lane.lower, lane.upper,
+                                self.tolerances(lp.A.dtype)[3])
+            ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
+            x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
+            status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok
+        finite = lane.finite
+        status = jnp.where(finite, status, int(LPStatus.NOT_CONVERGED))
+        x, y = jnp.where(finite, x, jnp.nan), jnp.where(finite, y, jnp.nan)
+        status = jnp.where(lane.active, status, int(LPStatus.SKIPPED))
+        return LPSolution(x=x, y=y, objective=lp.c @ x, status=status, iterations=st.iterations,
+                          primal_residual=st.primal_residual, dual_residual=st.dual_residual,
+                          gap=st.gap, polished=polished)
+
     def solve_lane(self, lp: LP, lower=None, upper=None, max_iters=None, active=True):
         """Pure-JAX solve of one LP (jit/vmap-able); max_iters: default self.max_iters.
 
@@ -193,50 +249,18 @@ class IPM:
         hold up the batch.
         """
         max_iters = self.max_iters if max_iters is None else max_iters
-        n, m = lp.c.shape[-1], lp.b.shape[-1]
-        dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
-        lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
-        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else jnp.asarray(lower, dtype)
-        upper = jnp.full(n, jnp.inf, dtype) if upper is None else jnp.asarray(upper, dtype)
-        scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
-        ext = with_bound_rows(LP(c=scaled.c, A=scaled.A, b=scaled.b), scaled.lower, scaled.upper)
-
-        a_max = jnp.max(jnp.abs(ext.A))
-
-        def body(st):
-            new = self._evaluate(ext, self._step(ext, st), a_max)
-            return jax.tree_util.tree_map(lambda o, nw: jnp.where(st.done, o, nw), st, new)
-
-        finite = jnp.all(jnp.isfinite(ext.A)) & jnp.all(jnp.isfinite(ext.b)) & jnp.all(
-            jnp.isfinite(ext.c))
-        st = self._evaluate(ext, self.init(ext), a_max)
-        st = st.replace(done=st.done | ~finite | ~jnp.asarray(active))
-        st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < max_iters), body, st)
-        x, y = st.x * scaled.col_scale, st.y[:m] * scaled.row_scale
-        status, polished = st.status, jnp.zeros((), bool)
-        if self.polish:
-            # The polish keeps the library pseudo-inverse: a Tikhonov-shifted
-            # unrolled Cholesky, tried, rejected a lane of the accuracy test.
-            xp, yp, ok = polish(lp, x, y, lower, upper, self.tolerances(dtype)[3])
-            ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
-            x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
-            status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok
-        status = jnp.where(finite, status, int(LPStatus.NOT_CONVERGED))
-        x, y = jnp.where(finite, x, jnp.nan), jnp.where(finite, y, jnp.nan)
-        status = jnp.where(active, status, int(LPStatus.SKIPPED))
-        return LPSolution(x=x, y=y, objective=lp.c @ x, status=status, iterations=st.iterations,
-                          primal_residual=st.primal_residual, dual_residual=st.dual_residual,
-                          gap=st.gap, polished=polished)
+        lane = self.start_lane(lp, lower, upper, active)
+        return self.finish_lane(self.iterate_lane(lane, max_iters))
 
     def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
-        """Solve one LP or a batch (leading axis), vmapped, with one lane compaction.
+        """Solve one LP or a batch (leading axis), vmapped, in rounds with lane compaction.
 
-        A vmapped while loop runs until its slowest lane stops, and a few lanes
-        (near-infeasible or degenerate LPs) run to max_iters where the rest stop
-        after 10-20 iterations. So the batch first runs at most `round_iters`
-        iterations; the lanes that hit that cap unfinished are gathered into a
-        power-of-two sub-batch and solved again from the start with max_iters
-        (their answers are those of an uncompacted run).
+        A vmapped while loop runs until its slowest lane stops, and the lanes
+        of a batch need from 5 to 20 iterations (near-infeasible or degenerate
+        LPs more). So the batch runs in rounds of `round_iters` iterations;
+        after each round the lanes still running are gathered into a
+        power-of-two sub-batch (`lanes.pick`), which continues from where
+        they stopped. A lane's iterations are those of one uncompacted run.
         mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
         an interior point); lower, upper: bounds on x.
         """
@@ -250,24 +274,55 @@ class IPM:
         upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
                                  (batch, n))
         mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
-        first = min(self.round_iters, self.max_iters)
-        out = _solve_batch(self, lp, lower, upper, jnp.asarray(mask), first)
-        if first < self.max_iters:
-            capped = mask & (np.asarray(out.status) == int(LPStatus.NOT_CONVERGED)) & (
-                np.asarray(out.iterations) >= first)
-            if capped.any():
-                picked, padded = lanes.pick(capped)
-                sub = _solve_batch(self, lanes.take(lp, padded), lanes.take(lower, padded),
-                                   lanes.take(upper, padded), jnp.ones(padded.size, bool),
-                                   self.max_iters)
-                out = jax.tree_util.tree_map(lambda full, part: full.at[picked].set(
-                    part[:picked.size].astype(full.dtype)), out, sub)
+        lane = _start_batch(self, lp, lower, upper, jnp.asarray(mask))
+        cap = min(self.round_iters, self.max_iters)
+        lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
+        while cap < self.max_iters:
+            running = ~np.asarray(lane.state.done)
+            if not running.any():
+                break
+            cap = min(cap + self.round_iters, self.max_iters)
+            picked, padded = lanes.pick(running)
+            if padded.size >= batch:  # no smaller bucket: go on with the whole batch
+                lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
+                continue
+            sub = _iterate_batch(self, lanes.take(lane, padded), jnp.asarray(cap, jnp.int32))
+            state = jax.tree_util.tree_map(lambda full, part: full.at[picked].set(
+                part[:picked.size]), lane.state, sub.state)
+            lane = lane.replace(state=state)
+        out = _finish_batch(self, lane)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)
         return out
 
 
-@functools.partial(jax.jit, static_argnums=(0, 5))
-def _solve_batch(cfg: IPM, lp, lower, upper, active, max_iters):
-    return jax.vmap(lambda l, lo, up, on: cfg.solve_lane(l, lo, up, max_iters, on))(
-        lp, lower, upper, active)
+@pytree_dataclass
+class IPMLane:
+    """One LP being solved: the LP, its scaled form with bounds as rows (ext),
+    and the iterate (a batch of them has a leading axis on every leaf)."""
+
+    lp: LP
+    lower: Array
+    upper: Array
+    row_scale: Array
+    col_scale: Array
+    ext: LP
+    a_max: Array
+    finite: Array
+    active: Array
+    state: IPMState
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _start_batch(cfg: IPM, lp, lower, upper, active):
+    return jax.vmap(cfg.start_lane)(lp, lower, upper, active)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _iterate_batch(cfg: IPM, lane, cap):
+    return jax.vmap(cfg.iterate_lane, in_axes=(0, None))(lane, cap)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _finish_batch(cfg: IPM, lane):
+    return jax.vmap(cfg.finish_lane)(lane)
