@@ -213,3 +213,28 @@ def upper_triangular_solve(R, rhs):
             acc = acc - R[i, k] * X[k]
         X[i] = acc / R[i, i]
     return jnp.stack(X)
+
+
+def spectral_norm_bound(X, squarings=8):
+    """An upper bound on the largest singular value of a small matrix X, tight
+    to a factor n^(1 / 2^(squarings + 1)) (n: the smaller dimension; 1.0035 for
+    n = 6 and 8 squarings), by repeated squaring of the Gram matrix S:
+    lambda_max(S)^(2^k) <= trace(S^(2^k)) <= n lambda_max(S)^(2^k).
+
+    Each square is taken of S / trace(S), so nothing overflows, and no start
+    vector can miss the top eigenvector (as power iteration's can). For
+    decisions (a rank test), not for values that need full precision: there
+    `spectral_norm` is exact.
+    """
+    gram = X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
+    k = squarings
+    log_lambda = jnp.zeros((), X.dtype)
+    for i in range(k):
+        trace = jnp.trace(gram)
+        trace = jnp.where(trace > 0, trace, 1.0)
+        log_lambda = log_lambda + jnp.log(trace) / 2.0 ** i  # the scale taken out, per power
+        gram = gram / trace
+        gram = gram @ gram
+    top = jnp.trace(gram)
+    log_lambda = log_lambda + jnp.log(jnp.where(top > 0, top, 1.0)) / 2.0 ** k
+    return jnp.where(top > 0, jnp.exp(0.5 * log_lambda), 0.0)

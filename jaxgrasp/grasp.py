@@ -58,8 +58,8 @@ def factor(G) -> GraspFactors:
     G^T = Q [R; 0] with Q = [Q1 Q2]: E = Q2 spans null(G) and G+ = Q1 R^-T is
     the Moore-Penrose pseudo-inverse of a G of full row rank. The singular
     values of G are those of R: the rank flag compares sigma_max(R) with
-    sigma_min(R) = 1 / sigma_max(R^-1) (spectral norms, `dense.spectral_norm`,
-    accurate to float64 relative precision also for an ill-conditioned R).
+    sigma_min(R) = 1 / sigma_max(R^-1) (`dense.spectral_norm_bound`: each
+    within 0.35 %, so the ratio within 0.7 %, also for an ill-conditioned R).
     For a rank-deficient G (flagged; such a grasp is invalid input) the
     diagonal of R is floored, so that G+ is large but finite.
 
@@ -83,8 +83,8 @@ def _factor(G):
     R = R - jnp.diag(diag) + jnp.diag(safe)
     inverse = dense.upper_triangular_solve(R, jnp.eye(rows, dtype=G.dtype))  # R^-1
     pinv = dense.upper_triangular_solve(R, Q[:, :rows].T).T  # Q1 R^-T
-    # sigma_max(R) and 1 / sigma_min(R) = sigma_max(R^-1), in one vmapped call.
-    sigma_max, inverse_norm = jax.vmap(dense.spectral_norm)(jnp.stack([R, inverse]))
+    # sigma_max(R) and 1 / sigma_min(R) = sigma_max(R^-1), each to 0.35 %.
+    sigma_max, inverse_norm = jax.vmap(dense.spectral_norm_bound)(jnp.stack([R, inverse]))
     # sigma_min / sigma_max > RANK_RTOL, with sigma_min = 1 / ||R^-1||.
     full_rank = jnp.all(jnp.abs(diag) > floor) & (inverse_norm * sigma_max * RANK_RTOL < 1.0)
     return pinv, Q[:, rows:], full_rank

@@ -106,3 +106,18 @@ def test_upper_triangular_solve_matches_numpy():
     rhs = rng.normal(size=(16, 6, 9))
     got = jax.vmap(dense.upper_triangular_solve)(jnp.asarray(R), jnp.asarray(rhs))
     np.testing.assert_allclose(got, np.linalg.solve(R, rhs), rtol=1e-11, atol=1e-12)
+
+
+def test_spectral_norm_bound_brackets_the_norm():
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(1000, 6, 6))
+    X[:200] = np.round(X[:200])  # repeated singular values
+    X[200:300, :, 5] *= 1e-12  # nearly rank-deficient
+    X[300:310] = 0.0
+    X[310:320] *= 1e150  # no overflow
+    got = np.asarray(jax.vmap(dense.spectral_norm_bound)(jnp.asarray(X)))
+    ref = np.linalg.norm(X, 2, axis=(1, 2))
+    nonzero = ref > 0
+    ratio = got[nonzero] / ref[nonzero]
+    assert np.all(ratio >= 1.0 - 1e-12) and np.all(ratio <= 6.0 ** (1 / 512) + 1e-12)
+    np.testing.assert_array_equal(got[~nonzero], 0.0)
