@@ -81,7 +81,7 @@ KNOWN_CARDS = {
 
 # The batched solvers raced (labels for --solvers).
 SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", IPM()),
-           ("ipm f64 rounds of 12", IPM(round_iters=12)),
+           ("ipm f64 rounds of 8", IPM(round_iters=8)),
            ("ipm f64 rounds of 24", IPM(round_iters=24)),
            ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32"))]
 

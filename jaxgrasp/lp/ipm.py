@@ -78,7 +78,7 @@ class IPM:
     eps_abs: float | None = None  # default 1e-9 (float64), 1e-5 (float32)
     eps_rel: float | None = None
     max_iters: int = 80
-    round_iters: int = 8
+    round_iters: int = 12
     mu_floor: float | None = None  # default 1e-13 (float64), 1e-6 (float32)
     step_fraction: float = 0.995
     ruiz_iters: int = 10
