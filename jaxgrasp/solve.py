@@ -257,7 +257,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     if np.any(retry):
         violation = np.where(retry, phase_one(solver, program.lp, retry), violation)
     scale = 1.0 + np.asarray(jnp.max(jnp.abs(program.lp.b), axis=-1))
-    x = jnp.nan_to_num(jnp.asarray(lp_solution.x))
+    # On the program's devices (a solver may have sharded its batch over several).
+    x = jnp.nan_to_num(jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding))
     readout = (_read_batch if batched else _read_one)(problem, program, x)
     status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
                           VIOLATION_TOL * scale)

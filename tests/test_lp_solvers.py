@@ -183,13 +183,19 @@ def test_ipm_non_finite_and_masked_lanes_do_not_hold_up_the_batch():
     np.testing.assert_allclose(np.asarray(out.objective)[good], ref.objective, rtol=1e-9)
 
 
-def test_ipm_lane_compaction_gives_the_uncompacted_answers():
+def test_ipm_lane_compaction_gives_the_uncompacted_answers(monkeypatch):
     """Lanes still running after a round of round_iters go on from where they
     stopped in a compacted sub-batch: the same points as one uncompacted run
-    (here round_iters = 3 stops every lane several times)."""
-    lp = random_lp(13, batch=5)
-    compacted, whole = IPM(round_iters=3).solve(lp), IPM(round_iters=80).solve(lp)
+    (here round_iters = 2 stops every lane several times)."""
+    from jaxgrasp.lp import ipm as ipm_module
+    gathered = []
+    take = ipm_module.lanes.take
+    monkeypatch.setattr(ipm_module.lanes, "take",
+                        lambda tree, idx: gathered.append(len(idx)) or take(tree, idx))
+    lp = random_lp(14, batch=64)  # 7 to 11 iterations: the last round has 5 lanes running
+    compacted, whole = IPM(round_iters=2).solve(lp), IPM(round_iters=80).solve(lp)
+    assert gathered and max(gathered) <= 8  # some rounds ran compacted
     np.testing.assert_array_equal(compacted.status, whole.status)
     np.testing.assert_array_equal(compacted.iterations, whole.iterations)
     np.testing.assert_allclose(compacted.x, whole.x, rtol=1e-12, atol=1e-14)
-    assert int(np.min(whole.iterations)) > 3
+    assert int(np.min(whole.iterations)) > 2

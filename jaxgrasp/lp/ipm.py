@@ -259,8 +259,9 @@ class IPM:
         of a batch need from 5 to 20 iterations (near-infeasible or degenerate
         LPs more). So the batch runs in rounds of `round_iters` iterations;
         after each round the lanes still running are gathered into a
-        power-of-two sub-batch (`lanes.pick`), which continues from where
-        they stopped. A lane's iterations are those of one uncompacted run.
+        power-of-two sub-batch, once they fit one 8 times smaller than the
+        last (each size is a compilation), which continues from where they
+        stopped. A lane's iterations are those of one uncompacted run.
         mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
         an interior point); lower, upper: bounds on x.
         """
@@ -277,15 +278,20 @@ class IPM:
         lane = _start_batch(self, lp, lower, upper, jnp.asarray(mask))
         cap = min(self.round_iters, self.max_iters)
         lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
+        size = batch
         while cap < self.max_iters:
             running = ~np.asarray(lane.state.done)
             if not running.any():
                 break
             cap = min(cap + self.round_iters, self.max_iters)
-            picked, padded = lanes.pick(running)
-            if padded.size >= batch:  # no smaller bucket: go on with the whole batch
+            picked = np.flatnonzero(running)
+            # Compact only into a bucket 8 times smaller (each size is a compilation).
+            if 8 * lanes.bucket(picked.size) <= size:
+                size = lanes.bucket(picked.size)
+            if size == batch:
                 lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
                 continue
+            padded = np.resize(picked, size)
             sub = _iterate_batch(self, lanes.take(lane, padded), jnp.asarray(cap, jnp.int32))
             state = jax.tree_util.tree_map(lambda full, part: full.at[picked].set(
                 part[:picked.size]), lane.state, sub.state)
