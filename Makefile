@@ -18,10 +18,11 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp table2
 	$(VENV)/bin/jaxgrasp fig6 --config configs/fig6.toml --restart
 
-# The 500-LP solver-accuracy tests compile many programs; each runs in a
-# process of its own (see tests/conftest.py).
+# The main suite runs on every core (pytest-xdist, one worker per core, a test
+# module per worker at a time). The 500-LP solver-accuracy tests compile many
+# programs; each runs in a process of its own (see tests/conftest.py).
 test: $(STAMP)
-	$(PY) -m pytest --ignore=tests/test_solver_accuracy.py
+	$(PY) -m pytest -n auto --dist loadfile --durations=15 --ignore=tests/test_solver_accuracy.py
 	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float64
 	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float32
 	$(PY) -m pytest tests/test_solver_accuracy.py -k "ipm or phase_one"

@@ -53,17 +53,20 @@ for name, solution in results.items():
 # %% [markdown]
 # ## The gradient of rho* with respect to a contact position
 # Envelope theorem through the LP value (no differentiation of the solver),
-# checked here against central differences of HiGHS-solved rho*. The Table II
-# grasp is mirror-symmetric (index and middle fingers), so its LP is
-# degenerate: the envelope gradient is one valid (sub)gradient and differs
-# from the symmetric central difference by about 0.1 % of its size.
+# checked here against central differences of `jaxgrasp.solve`'s rho*.
+# The Table II grasp is mirror-symmetric (index and middle fingers), so its LP
+# is degenerate: rho* has a kink there, and the envelope gradient is one of
+# several one-sided (sub)gradients (it differed from the symmetric central
+# difference by 1.1 % of its size). The gradient is only a gradient where the
+# LP's solution is unique, so the check moves C2 by 1 mm along z, which breaks
+# the symmetry; there the two agree to about 1e-8.
 
 # %%
 def rho_of_position(position):
     return rho_star(uncertain.replace(contacts=uncertain.contacts.replace(position=position)))
 
 
-position = uncertain.contacts.position
+position = uncertain.contacts.position + jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e-3], [0.0, 0.0, 0.0]])
 gradient = np.asarray(jax.grad(rho_of_position)(position))
 step = 1e-6
 central = np.zeros_like(gradient)

@@ -94,12 +94,13 @@ def spd_solve(M, rhs, fused=True):
 
 def jacobi_sweeps(n: int) -> int:
     """Sweeps that reach float64 precision for n x n (measured on 20,000 random
-    and degenerate matrices: 4 for n <= 3, 5 for n = 4); more for larger n."""
+    and degenerate matrices: 4 for n <= 3, 5 for n = 4)."""
     return 4 if n <= 3 else n + 1
 
 
-# Largest n whose Jacobi sweep is written in scalars (fastest; the graph grows as n^4).
-SCALAR_JACOBI_MAX = 4
+# Largest n the unrolled scalar Jacobi sweep serves (its graph grows as n^4;
+# the margins need n <= 4, the 3 x 3 and 3 x 4 Gram matrices of (20)-(27)).
+JACOBI_MAX = 4
 
 
 def symmetric_eigenvalues(S, sweeps=None):
@@ -112,6 +113,9 @@ def symmetric_eigenvalues(S, sweeps=None):
     with a finite derivative, where a_pq = 0.
     """
     n = S.shape[-1]
+    if n > JACOBI_MAX:
+        raise ValueError(f"symmetric_eigenvalues: expected n <= {JACOBI_MAX}, got a {n} x {n} "
+                         "matrix (the unrolled sweep's graph grows as n^4)")
     sweeps = jacobi_sweeps(n) if sweeps is None else sweeps
     tiny = jnp.finfo(S.dtype).tiny
 
@@ -122,7 +126,7 @@ def symmetric_eigenvalues(S, sweeps=None):
         c = 1.0 / jnp.sqrt(1.0 + t * t)
         return c, t * c
 
-    def scalar_sweep(_, M):  # n <= SCALAR_JACOBI_MAX: entries as scalars
+    def sweep(_, M):  # entries as scalars
         A = [[M[i, j] for j in range(n)] for i in range(n)]
         for p in range(n - 1):
             for q in range(p + 1, n):
@@ -136,17 +140,6 @@ def symmetric_eigenvalues(S, sweeps=None):
                     A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
         return jnp.stack([jnp.stack(row) for row in A])
 
-    def row_sweep(_, M):  # larger n: whole rows and columns (a graph that compiles fast)
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                c, s = rotation(M[p, q], M[p, p], M[q, q])
-                cp, cq = M[:, p], M[:, q]
-                M = M.at[:, p].set(c * cp - s * cq).at[:, q].set(s * cp + c * cq)
-                rp, rq = M[p], M[q]
-                M = M.at[p].set(c * rp - s * rq).at[q].set(s * rp + c * rq)
-        return M
-
-    sweep = scalar_sweep if n <= SCALAR_JACOBI_MAX else row_sweep
     # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
     M = jax.lax.fori_loop(0, sweeps, sweep, S)
     return jnp.diagonal(M)

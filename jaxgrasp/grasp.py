@@ -82,7 +82,7 @@ def _factor(G):
     safe = jnp.where(jnp.abs(diag) > floor, diag, jnp.where(diag >= 0, floor, -floor))
     R = R - jnp.diag(diag) + jnp.diag(safe)
     inverse = dense.upper_triangular_solve(R, jnp.eye(rows, dtype=G.dtype))  # R^-1
-    pinv = dense.upper_triangular_solve(R, Q[:, :rows].T).T  # Q1 R^-T
+    pinv = Q[:, :rows] @ inverse.T  # G = R^T Q1^T, so G+ = Q1 R^-T
     # sigma_max(R) and 1 / sigma_min(R) = sigma_max(R^-1), each to 0.35 %.
     sigma_max, inverse_norm = jax.vmap(dense.spectral_norm_bound)(jnp.stack([R, inverse]))
     # sigma_min / sigma_max > RANK_RTOL, with sigma_min = 1 / ||R^-1||.

@@ -7,8 +7,12 @@ power of two, so that few distinct shapes (compilations) occur, solved, and
 their results written back:
 
   picked, padded = pick(lanes)       # lane indices; padded repeats them to a bucket
-  sub = solve(take(tree, padded))    # rows beyond picked.size are repeats: drop them
-  full = full.at[picked].set(sub[:picked.size])
+  sub = solve(take(tree, padded))    # rows beyond picked.size are repeats
+  full = put(full, sub, picked)      # writes sub's first picked.size rows back
+
+A solver that runs in rounds shrinks its sub-batch with `next_size`. `take` and
+`put` are jitted on the bucket's shape, so that the number of running lanes
+(which changes every round) never causes a compilation.
 """
 
 from __future__ import annotations
@@ -26,10 +30,35 @@ def bucket(n: int, multiple: int = 1) -> int:
     return devices.round_up(1 << max(0, int(np.ceil(np.log2(max(n, 1))))), multiple)
 
 
+def next_size(running: int, size: int, multiple: int = 1) -> int:
+    """The sub-batch size for `running` lanes after one of `size`: smaller by
+    steps of 8 once they fit a bucket 8 times smaller, else unchanged (each
+    size is a compilation, so sizes are few: size, size / 8, size / 64, ...)."""
+    while size >= 8 * bucket(running, multiple):
+        size = devices.round_up(bucket(size) // 8, multiple)
+    return size
+
+
+@jax.jit
 def take(tree, idx):
     """Rows idx of every leaf of a batched pytree (on the device)."""
-    idx = jnp.asarray(idx)
-    return jax.tree_util.tree_map(lambda a: jnp.take(jnp.asarray(a), idx, axis=0), tree)
+    return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=0), tree)
+
+
+def put(full, part, picked):
+    """`full` with rows picked set to the first picked.size rows of `part`
+    (pytrees of equal structure; part's leaves cast to full's dtypes)."""
+    rows = jax.tree_util.tree_leaves(part)[0].shape[0]
+    length = jax.tree_util.tree_leaves(full)[0].shape[0]
+    idx = np.full(rows, length)  # out of range: dropped
+    idx[:len(picked)] = picked
+    return _put(full, part, jnp.asarray(idx))
+
+
+@jax.jit
+def _put(full, part, idx):
+    return jax.tree_util.tree_map(
+        lambda f, p: f.at[idx].set(p.astype(f.dtype), mode="drop"), full, part)
 
 
 def pick(lanes):

@@ -1,8 +1,20 @@
 """Shared test set-up: float64 everywhere, and random grasp problems."""
 
+import os
+from pathlib import Path
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# A persistent compilation cache shared by the suite's processes (the xdist
+# workers and make test's separate accuracy runs) and by the test modules,
+# which drop their in-memory executables (below): a program compiled once is
+# loaded, not compiled again. JAXGRASP_TEST_JAX_CACHE="" turns it off.
+_CACHE = os.environ.get("JAXGRASP_TEST_JAX_CACHE",
+                        str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
+if _CACHE:
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

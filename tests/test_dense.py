@@ -39,7 +39,7 @@ def test_products_match_dots():
                                    A.T @ (d[:, None] * A), rtol=1e-12)
 
 
-@pytest.mark.parametrize("n", [2, 3, 4, 6])
+@pytest.mark.parametrize("n", [2, 3, 4])
 def test_symmetric_eigenvalues_match_eigvalsh(n):
     rng = np.random.default_rng(n)
     S = rng.normal(size=(2000, n, n))
@@ -49,6 +49,11 @@ def test_symmetric_eigenvalues_match_eigvalsh(n):
     ref = np.linalg.eigvalsh(S)
     scale = np.maximum(np.max(np.abs(ref), axis=-1, keepdims=True), 1.0)
     assert np.max(np.abs(got - ref) / scale) < 1e-13
+
+
+def test_symmetric_eigenvalues_refuses_matrices_above_jacobi_max():
+    with pytest.raises(ValueError, match="expected n <= 4, got a 5 x 5"):
+        dense.symmetric_eigenvalues(jnp.eye(5))
 
 
 @pytest.mark.parametrize("shape", [(3, 3), (4, 3), (3, 4), (4, 4)])

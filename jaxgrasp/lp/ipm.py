@@ -259,9 +259,8 @@ class IPM:
         of a batch need from 5 to 20 iterations (near-infeasible or degenerate
         LPs more). So the batch runs in rounds of `round_iters` iterations;
         after each round the lanes still running are gathered into a
-        power-of-two sub-batch, once they fit one 8 times smaller than the
-        last (each size is a compilation), which continues from where they
-        stopped. A lane's iterations are those of one uncompacted run.
+        sub-batch, smaller by steps of 8 (`lanes.next_size`: each size is a
+        compilation), which continues from where they stopped. A lane's iterations are those of one uncompacted run.
         mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
         an interior point); lower, upper: bounds on x.
         """
@@ -285,17 +284,13 @@ class IPM:
                 break
             cap = min(cap + self.round_iters, self.max_iters)
             picked = np.flatnonzero(running)
-            # Compact only into a bucket 8 times smaller (each size is a compilation).
-            if 8 * lanes.bucket(picked.size) <= size:
-                size = lanes.bucket(picked.size)
+            size = lanes.next_size(picked.size, size)
             if size == batch:
                 lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
                 continue
             padded = np.resize(picked, size)
             sub = _iterate_batch(self, lanes.take(lane, padded), jnp.asarray(cap, jnp.int32))
-            state = jax.tree_util.tree_map(lambda full, part: full.at[picked].set(
-                part[:picked.size]), lane.state, sub.state)
-            lane = lane.replace(state=state)
+            lane = lane.replace(state=lanes.put(lane.state, sub.state, picked))
         out = _finish_batch(self, lane)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)

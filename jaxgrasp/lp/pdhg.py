@@ -386,17 +386,11 @@ class PDHG:
         active = np.flatnonzero(mask)
         size = lanes.bucket(active.size, k)
         while active.size:
-            # Compact only when the running lanes fit a bucket 8 times smaller
-            # (each bucket size is one compilation).
-            while size >= 8 * lanes.bucket(active.size, k):
-                size = devices.round_up(size // 8, k)
+            size = lanes.next_size(active.size, size, k)
             idx = np.concatenate([active, np.full(size - active.size, active[0])])
-            take = functools.partial(lanes.take, idx=idx)
             sub = _run_batch(self, *devices.shard(
-                (take(lp), take(scaled), take(state), take(lower), take(upper)), mesh))
-            keep = jnp.asarray(idx[:active.size])
-            state = jax.tree_util.tree_map(
-                lambda full, part: full.at[keep].set(part[:active.size]), state, sub)
+                lanes.take((lp, scaled, state, lower, upper), idx), mesh))
+            state = lanes.put(state, sub, active)
             running = (~np.asarray(state.done)) & (np.asarray(state.iterations) < self.max_iters)
             active = np.flatnonzero(running & mask)
         x, y, obj, status, polished = _finish_batch(self, lp, state, lower, upper)
@@ -413,12 +407,9 @@ class PDHG:
             sub = IPM(dtype=jnp.dtype(wide).name).solve(
                 lanes.take(lp, padded), lower=lanes.take(lower, padded),
                 upper=lanes.take(upper, padded))
-            sub = jax.tree_util.tree_map(lambda a: a[:picked.size], sub)
-            x = x.at[picked].set(sub.x.astype(x.dtype))
-            y = y.at[picked].set(sub.y.astype(y.dtype))
-            obj = obj.at[picked].set(sub.objective.astype(obj.dtype))
-            status, polished = status.at[picked].set(sub.status), polished.at[picked].set(
-                sub.polished)
+            x, y, obj, status, polished = lanes.put(
+                (x, y, obj, status, polished),
+                (sub.x, sub.y, sub.objective, sub.status, sub.polished), picked)
         status = jnp.where(jnp.asarray(mask), status, int(LPStatus.SKIPPED))
         out = _solution(x, y, obj, status, state, polished).replace(
             crossover=jnp.asarray(crossed))
