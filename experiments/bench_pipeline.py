@@ -16,7 +16,8 @@ times add up):
   contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX)
   G, E       grasp matrix, pseudo-inverse, null basis E (`grasp.factor`: one
              Householder QR), beside the three SVDs it replaced
-  margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone
+  margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone,
+             beside the library-pinv form it replaced
   LP         the whole collapsed LP (29) (includes G, E and margins)
   solve      each LP solver on those LPs
   gradient   d rho*/dq (envelope theorem through the LP value, batched)
@@ -54,7 +55,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgrasp import candidates, contacts, grasp, margins, objects, program, table2  # noqa: E402
+from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, program, table2  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
@@ -199,6 +200,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
     jacobian_margin = jax.jit(jax.vmap(lambda p: margins.jacobian_uncertainty(
         p.contacts.jacobian, p.contacts.jacobian_dq, p.contacts.joint_mask, p.p_max_object,
         p.p_max_finger)))
+    jacobian_margin_library = jax.jit(jax.vmap(jacobian_uncertainty_library_pinv))
     margin = jax.jit(jax.vmap(lambda p: margins.compute_margins(p, program.grasp_terms(p)[0])))
     assemble = jax.jit(jax.vmap(program.build_program))
 
@@ -235,6 +237,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
         row["stages_s"]["margins (with G+)"] = t * size / chunk
         _, t = timed(jacobian_margin, sub)
         row["stages_s"]["margins: Jacobian part (26)"] = t * size / chunk
+        _, t = timed(jacobian_margin_library, sub)
+        row["stages_s"]["margins: Jacobian part (26), library pinv (before "
+                        "dense.pseudo_inverse)"] = t * size / chunk
         lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, q, chunk)
         row["stages_s"]["LP (with G, E, margins)"] -= row["stages_s"]["contacts"]
         row["lp_shape"] = list(lp.A.shape[1:])
@@ -305,6 +310,17 @@ def run_case(name, hand, sizes, args, rows, save, device):
         rows.append(row)
         save()
         print(format_row(row), flush=True)
+
+
+def jacobian_uncertainty_library_pinv(problem):
+    """(26) as `margins.jacobian_uncertainty` computed it before
+    `dense.pseudo_inverse` (a batched library SVD per contact), for the
+    side-by-side timing."""
+    c = problem.contacts
+    pinv = jnp.linalg.pinv(c.jacobian[:, :3, :])
+    products = jnp.einsum("cakl,clb->ckab", c.jacobian_dq, pinv)
+    bound = jax.vmap(jax.vmap(dense.spectral_norm))(products) * problem.p_max_object
+    return (bound + problem.p_max_finger) * c.joint_mask
 
 
 def grasp_terms_svd(problem):

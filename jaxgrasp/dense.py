@@ -103,34 +103,37 @@ def jacobi_sweeps(n: int) -> int:
 JACOBI_MAX = 4
 
 
+def jacobi_rotation(apq, app, aqq):
+    """(c, s) of the plane rotation that zeroes apq of [[app, apq], [apq, aqq]]:
+    columns p' = c p - s q, q' = s p + c q. t = tan(angle) in its smooth form
+    2 a_pq sgn(d) / (|d| + sqrt(d^2 + 4 a_pq^2)) (d = a_qq - a_pp): 0 where
+    a_pq = 0, also for d = 0."""
+    d = aqq - app
+    sign = jnp.where(d >= 0, 1.0, -1.0)
+    tiny = jnp.finfo(jnp.result_type(apq)).tiny
+    t = 2.0 * apq * sign / (jnp.abs(d) + jnp.sqrt(d * d + 4.0 * apq * apq + tiny))
+    c = 1.0 / jnp.sqrt(1.0 + t * t)
+    return c, t * c
+
+
 def symmetric_eigenvalues(S, sweeps=None):
     """Eigenvalues (n,) of a small symmetric S by cyclic Jacobi rotations, unrolled.
 
-    Each sweep rotates every off-diagonal entry to zero once; convergence is
-    quadratic (sweeps: default `jacobi_sweeps(n)`). The
-    rotation t = tan(angle) is written in its smooth form
-    2 a_pq sgn(d) / (|d| + sqrt(d^2 + 4 a_pq^2)) (d = a_qq - a_pp), which is 0,
-    with a finite derivative, where a_pq = 0.
+    Each sweep rotates every off-diagonal entry to zero once (`jacobi_rotation`,
+    finite derivatives where a_pq = 0); convergence is quadratic (sweeps:
+    default `jacobi_sweeps(n)`).
     """
     n = S.shape[-1]
     if n > JACOBI_MAX:
         raise ValueError(f"symmetric_eigenvalues: expected n <= {JACOBI_MAX}, got a {n} x {n} "
                          "matrix (the unrolled sweep's graph grows as n^4)")
     sweeps = jacobi_sweeps(n) if sweeps is None else sweeps
-    tiny = jnp.finfo(S.dtype).tiny
-
-    def rotation(apq, app, aqq):
-        d = aqq - app
-        sign = jnp.where(d >= 0, 1.0, -1.0)
-        t = 2.0 * apq * sign / (jnp.abs(d) + jnp.sqrt(d * d + 4.0 * apq * apq + tiny))
-        c = 1.0 / jnp.sqrt(1.0 + t * t)
-        return c, t * c
 
     def sweep(_, M):  # entries as scalars
         A = [[M[i, j] for j in range(n)] for i in range(n)]
         for p in range(n - 1):
             for q in range(p + 1, n):
-                c, s = rotation(A[p][q], A[p][p], A[q][q])
+                c, s = jacobi_rotation(A[p][q], A[p][p], A[q][q])
                 # A <- R^T A R with the rotation R in the (p, q) plane.
                 for k in range(n):
                     akp, akq = A[k][p], A[k][q]
@@ -156,6 +159,65 @@ def spectral_norm(X, sweeps=None):
     top = jnp.max(symmetric_eigenvalues(gram, sweeps))
     positive = top > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), 0.0)
+
+
+def pinv_rtol(m: int, n: int, dtype) -> float:
+    """The singular-value cutoff of `jnp.linalg.pinv` (relative to the largest):
+    10 max(m, n) eps."""
+    return 10.0 * max(m, n) * float(jnp.finfo(dtype).eps)
+
+
+@jax.custom_jvp
+def pseudo_inverse(M):
+    """Moore-Penrose pseudo-inverse M+ (n, m) of a small m x n M with m <= n
+    (the margins' 3 x nq finger Jacobians, (26)), by one-sided Jacobi.
+
+    Plane rotations of M's rows (Hestenes) make them orthogonal: W M = A with
+    W orthogonal and the rows a_i of A orthogonal, so that M = W^T A,
+    sigma_i = |a_i| and M+ = sum_i a_i w_i^T / sigma_i^2 over the sigma_i above
+    `pinv_rtol` sigma_max, as `jnp.linalg.pinv` cuts them. The rotations act on
+    whole rows, so that vmap makes this elementwise work on the batch, in
+    place of a batched library SVD; no Gram matrix is formed, so small singular
+    values keep their precision. `PSEUDO_INVERSE_SWEEPS` reach float64 (tested
+    against numpy, also for rank-deficient and zero M). The derivative is that
+    of a pseudo-inverse of constant rank (Golub and Pereyra 1973), as the
+    library's.
+    """
+    m, n = M.shape
+    if m > n:
+        raise ValueError(f"pseudo_inverse: expected rows <= columns, got shape {M.shape}")
+
+    def sweep(_, rows):
+        A, W = [rows[0][i] for i in range(m)], [rows[1][i] for i in range(m)]
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                c, s = jacobi_rotation(A[p] @ A[q], A[p] @ A[p], A[q] @ A[q])
+                A[p], A[q] = c * A[p] - s * A[q], s * A[p] + c * A[q]
+                W[p], W[q] = c * W[p] - s * W[q], s * W[p] + c * W[q]
+        return jnp.stack(A), jnp.stack(W)
+
+    A, W = jax.lax.fori_loop(0, PSEUDO_INVERSE_SWEEPS, sweep, (M, jnp.eye(m, dtype=M.dtype)))
+    sigma_sq = jnp.sum(A * A, axis=1)
+    cutoff = pinv_rtol(m, n, M.dtype) ** 2 * jnp.max(sigma_sq)
+    kept = sigma_sq > cutoff
+    inverse_sq = jnp.where(kept, 1.0 / jnp.where(kept, sigma_sq, 1.0), 0.0)
+    return A.T @ (inverse_sq[:, None] * W)
+
+
+# One-sided Jacobi sweeps of `pseudo_inverse` (3 x n: 4 reached 1e-15 on random
+# and graded matrices; one more for margin).
+PSEUDO_INVERSE_SWEEPS = 5
+
+
+@pseudo_inverse.defjvp
+def _pseudo_inverse_jvp(primals, tangents):
+    (M,), (dM,) = primals, tangents
+    P = pseudo_inverse(M)  # n x m
+    # dP = -P dM P + P P^T dM^T (I - M P) + (I - P M) dM^T P^T P
+    row_part = (P @ P.T) @ dM.T
+    column_part = dM.T @ (P.T @ P)
+    dP = -P @ (dM @ P) + row_part - row_part @ (M @ P) + column_part - P @ (M @ column_part)
+    return P, dP
 
 
 def householder_qr(A):

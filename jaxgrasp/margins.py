@@ -68,7 +68,7 @@ def wrench_uncertainty(G_pinv, normal, p_max_object, model: ContactModel):
 def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, p_max_object, p_max_finger):
     """(26): pJ_max (nc, nq); the position rows of J and their q-derivative."""
     position_rows = jacobian[:, :3, :]
-    pinv = jnp.linalg.pinv(position_rows)  # (nc, nq, 3)
+    pinv = jax.vmap(dense.pseudo_inverse)(position_rows)  # (nc, nq, 3), one-sided Jacobi
     # d[J_c^T]_k / dq is (3, nq): [a, l] = dJ_c[a, k] / dq_l.
     products = jnp.einsum("cakl,clb->ckab", jacobian_dq, pinv)
     bound = jax.vmap(jax.vmap(dense.spectral_norm))(products) * p_max_object

@@ -126,3 +126,59 @@ def test_spectral_norm_bound_brackets_the_norm():
     ratio = got[nonzero] / ref[nonzero]
     assert np.all(ratio >= 1.0 - 1e-12) and np.all(ratio <= 6.0 ** (1 / 512) + 1e-12)
     np.testing.assert_array_equal(got[~nonzero], 0.0)
+
+
+def _orthonormal(rng, rows, cols):
+    q, _ = np.linalg.qr(rng.normal(size=(rows, cols)))
+    return q
+
+
+@pytest.mark.parametrize("m,n", [(3, 3), (3, 4), (3, 12), (2, 5)])
+def test_pseudo_inverse_matches_numpy_also_for_rank_deficient_matrices(m, n):
+    """Random, finger-masked (zero columns), rank-deficient and zero matrices
+    against numpy's pinv with the library's cutoff."""
+    rng = np.random.default_rng(10 * m + n)
+    M = rng.normal(size=(1200, m, n))
+    M[:300, :, n // 2:] = 0.0  # the joints of other fingers
+    M[300:600, -1] = 0.3 * M[300:600, 0] - M[300:600, 1 % m]  # row rank m - 1
+    M[600:610] = 0.0
+    got = np.asarray(jax.vmap(dense.pseudo_inverse)(jnp.asarray(M)))
+    ref = np.linalg.pinv(M, rcond=dense.pinv_rtol(m, n, np.float64))
+    scale = np.maximum(np.max(np.abs(ref), axis=(1, 2)), 1.0)
+    assert np.max(np.max(np.abs(got - ref), axis=(1, 2)) / scale) < 1e-13
+
+
+def test_pseudo_inverse_of_graded_matrices_from_their_construction():
+    """M = U diag(s) V^T with s = (1, 1e-4, 1e-9): M+ = V diag(1 / s) U^T. The
+    rounding of M alone moves M+ by about cond^2 eps / cond = 1e-7 of its size."""
+    rng = np.random.default_rng(3)
+    s = np.array([1.0, 1e-4, 1e-9])
+    worst = 0.0
+    for _ in range(50):
+        U, V = _orthonormal(rng, 3, 3), _orthonormal(rng, 12, 3)
+        M = (U * s) @ V.T
+        exact = (V / s) @ U.T
+        got = np.asarray(dense.pseudo_inverse(jnp.asarray(M)))
+        worst = max(worst, np.max(np.abs(got - exact)) / np.max(np.abs(exact)))
+    assert worst < 1e-6
+
+
+def test_pseudo_inverse_rejects_more_rows_than_columns():
+    with pytest.raises(ValueError, match="expected rows <= columns, got shape"):
+        dense.pseudo_inverse(jnp.ones((4, 3)))
+
+
+def test_pseudo_inverse_jvp_matches_central_differences():
+    rng = np.random.default_rng(4)
+    M = jnp.asarray(rng.normal(size=(3, 7)))
+    dM = jnp.asarray(rng.normal(size=(3, 7)))
+    _, tangent = jax.jvp(dense.pseudo_inverse, (M,), (dM,))
+    step = 1e-6
+    central = (dense.pseudo_inverse(M + step * dM) - dense.pseudo_inverse(M - step * dM)) / (2 * step)
+    np.testing.assert_allclose(tangent, central, rtol=1e-7, atol=1e-8)
+    # Rank deficient (constant rank along dM): the Golub-Pereyra form still holds.
+    R = M.at[2].set(M[0] + M[1])
+    dR = dM.at[2].set(dM[0] + dM[1])
+    _, tangent = jax.jvp(dense.pseudo_inverse, (R,), (dR,))
+    central = (dense.pseudo_inverse(R + step * dR) - dense.pseudo_inverse(R - step * dR)) / (2 * step)
+    np.testing.assert_allclose(tangent, central, rtol=1e-6, atol=1e-7)
