@@ -9,9 +9,9 @@ Postures: candidate grasps of the stand-in hand whose LP (29) is solvable
 or 4 with the ring finger on a 55 mm cylinder, which all four reach), each
 copied and perturbed by N(0, --noise rad) per joint, so every lane has its own
 contacts, Jacobians and LP. Per case and batch size B, after
-compilation (each timing is the second of two identical calls, ended by
-jax.block_until_ready; for B above --chunk the work runs in chunks and the
-times add up):
+compilation (each stage's time is the fastest of three calls after a warm-up
+call, each solver's the second of two, ended by jax.block_until_ready; for B
+above --chunk the work runs in chunks and the times add up):
 
   contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX)
   G, E       grasp matrix, pseudo-inverse, null basis E (`grasp.factor`: one
@@ -113,13 +113,21 @@ def postures(base, size, noise, seed=1):
     return base[np.arange(size) % len(base)] + rng.normal(0.0, noise, (size, base.shape[1]))
 
 
+# Timed calls per stage after the warm-up; the fastest counts (the machines are noisy).
+STAGE_REPEATS = 3
+
+
 def timed(fn, *args):
-    """(output, seconds of the second call): compile and warm up, then time."""
+    """(output, seconds of the fastest of STAGE_REPEATS calls after one that
+    compiles and warms up)."""
     jax.block_until_ready(fn(*args))
-    start = time.perf_counter()
-    out = fn(*args)
-    jax.block_until_ready(out)
-    return out, time.perf_counter() - start
+    best = np.inf
+    for _ in range(STAGE_REPEATS):
+        start = time.perf_counter()
+        out = fn(*args)
+        jax.block_until_ready(out)
+        best = min(best, time.perf_counter() - start)
+    return out, best
 
 
 def chunked(fn, q, chunk):
