@@ -66,7 +66,8 @@ def rho_of_position(position):
     return rho_star(uncertain.replace(contacts=uncertain.contacts.replace(position=position)))
 
 
-position = uncertain.contacts.position + jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e-3], [0.0, 0.0, 0.0]])
+C2_MOVED = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e-3], [0.0, 0.0, 0.0]])  # off the kink
+position = uncertain.contacts.position + C2_MOVED
 gradient = np.asarray(jax.grad(rho_of_position)(position))
 step = 1e-6
 central = np.zeros_like(gradient)

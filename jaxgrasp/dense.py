@@ -167,6 +167,11 @@ def pinv_rtol(m: int, n: int, dtype) -> float:
     return 10.0 * max(m, n) * float(jnp.finfo(dtype).eps)
 
 
+# One-sided Jacobi sweeps of `pseudo_inverse` (3 x n: 4 reached 1e-15 on random
+# and graded matrices; one more for margin).
+PSEUDO_INVERSE_SWEEPS = 5
+
+
 @jax.custom_jvp
 def pseudo_inverse(M):
     """Moore-Penrose pseudo-inverse M+ (n, m) of a small m x n M with m <= n
@@ -202,11 +207,6 @@ def pseudo_inverse(M):
     kept = sigma_sq > cutoff
     inverse_sq = jnp.where(kept, 1.0 / jnp.where(kept, sigma_sq, 1.0), 0.0)
     return A.T @ (inverse_sq[:, None] * W)
-
-
-# One-sided Jacobi sweeps of `pseudo_inverse` (3 x n: 4 reached 1e-15 on random
-# and graded matrices; one more for margin).
-PSEUDO_INVERSE_SWEEPS = 5
 
 
 @pseudo_inverse.defjvp

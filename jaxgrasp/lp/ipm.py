@@ -260,7 +260,8 @@ class IPM:
         LPs more). So the batch runs in rounds of `round_iters` iterations;
         after each round the lanes still running are gathered into a
         sub-batch, smaller by steps of 8 (`lanes.next_size`: each size is a
-        compilation), which continues from where they stopped. A lane's iterations are those of one uncompacted run.
+        compilation), which continues from where they stopped. A lane's
+        iterations are those of one uncompacted run.
         mask: lanes to solve (others SKIPPED); x0, y0: ignored (IPMs start from
         an interior point); lower, upper: bounds on x.
         """

@@ -387,7 +387,7 @@ class PDHG:
         size = lanes.bucket(active.size, k)
         while active.size:
             size = lanes.next_size(active.size, size, k)
-            idx = np.concatenate([active, np.full(size - active.size, active[0])])
+            idx = np.resize(active, size)  # padding lanes repeat running ones
             sub = _run_batch(self, *devices.shard(
                 lanes.take((lp, scaled, state, lower, upper), idx), mesh))
             state = lanes.put(state, sub, active)
