@@ -18,11 +18,12 @@ above --chunk the work runs in chunks and the times add up):
              Householder QR), beside the three SVDs it replaced
   margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone,
              beside the library-pinv form it replaced
-  LP         the whole collapsed LP (29) (includes G, E and margins)
+  LP         contacts -> the whole collapsed LP (29) (the GraspProblem, G, E, margins)
   solve      each LP solver on those LPs
   gradient   d rho*/dq (envelope theorem through the LP value, batched)
   end to end postures -> statuses and verified rho* (jaxgrasp.solve, with phase 1);
-             then one chunk again under cProfile (the host functions by own time)
+             then one chunk again under cProfile (the host functions by own time,
+             and jaxgrasp's by cumulative time: where `solve` waits)
 
 Solvers, side by side in the same run: HiGHS one LP at a time on this
 machine's CPU (per-LP time from --highs-sample LPs), our PDHG in float64 and
@@ -130,16 +131,15 @@ def timed(fn, *args):
     return out, best
 
 
-def chunked(fn, q, chunk):
-    """fn over q in chunks of `chunk` rows (one compiled shape): (outputs, seconds)."""
+def chunked(fn, tree, chunk):
+    """fn over the rows of a pytree in chunks of `chunk` rows (one compiled shape,
+    the last chunk padded): (outputs, seconds)."""
+    size = jax.tree_util.tree_leaves(tree)[0].shape[0]
     outs, seconds = [], 0.0
-    for start in range(0, len(q), chunk):
-        part = q[start:start + chunk]
-        pad = chunk - len(part) if len(q) > chunk else 0
-        if pad:
-            part = np.concatenate([part, np.repeat(part[-1:], pad, 0)])
-        out, s = timed(fn, jnp.asarray(part))
-        outs.append(jax.tree_util.tree_map(lambda a: a[:len(part) - pad], out))
+    for start in range(0, size, chunk):
+        part, real = _pad(tree, start, chunk, size)
+        out, s = timed(fn, part)
+        outs.append(jax.tree_util.tree_map(lambda a: a[:real], out))
         seconds += s
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs), seconds
 
@@ -212,8 +212,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
     margin = jax.jit(jax.vmap(lambda p: margins.compute_margins(p, program.grasp_terms(p)[0])))
     assemble = jax.jit(jax.vmap(program.build_program))
 
-    def lp_of(q):
-        return assemble(problem_of(contacts_of(q))).lp
+    @jax.jit
+    def lp_of(c):
+        return assemble(problem_of(c)).lp
 
     ipm = dict(SOLVERS)["ipm f64"]  # the gradient's and end to end's reference
 
@@ -234,7 +235,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
         row = {"case": name, "model": model, "contacts": len(fingers), "object": spec,
                "base_postures": len(base), "batch": size,
                "chunk": chunk, "stages_s": {}, "solvers": []}
-        c, row["stages_s"]["contacts"] = chunked(contacts_of, q, chunk)
+        c, row["stages_s"]["contacts"] = chunked(contacts_of, jnp.asarray(q), chunk)
         problem = problem_of(c)
         sub = jax.tree_util.tree_map(lambda a: a[:chunk], problem)
         _, t = timed(ge, sub)
@@ -248,8 +249,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
         _, t = timed(jacobian_margin_library, sub)
         row["stages_s"]["margins: Jacobian part (26), library pinv (before "
                         "dense.pseudo_inverse)"] = t * size / chunk
-        lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, q, chunk)
-        row["stages_s"]["LP (with G, E, margins)"] -= row["stages_s"]["contacts"]
+        lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, c, chunk)
         row["lp_shape"] = list(lp.A.shape[1:])
         sample = min(size, args.highs_sample)
         head = jax.tree_util.tree_map(lambda a: np.asarray(a[:sample]), lp)
@@ -309,7 +309,12 @@ def run_case(name, hand, sizes, args, rows, save, device):
             pstats.Stats(profile, stream=text).sort_stats("tottime").print_stats(14)
             row["end_to_end_profile"] = [line for line in text.getvalue().splitlines()
                                          if line.strip()][-16:]
-            print("\n".join(row["end_to_end_profile"]), flush=True)
+            text = io.StringIO()  # where the chunk's time goes, step by step of `solve`
+            pstats.Stats(profile, stream=text).sort_stats("cumulative").print_stats("jaxgrasp", 24)
+            row["end_to_end_profile_cumulative"] = [line for line in text.getvalue().splitlines()
+                                                    if line.strip()][-26:]
+            print("\n".join(row["end_to_end_profile"] + row["end_to_end_profile_cumulative"]),
+                  flush=True)
             row["end_to_end"] = {"solver": fastest["solver"], "seconds": seconds,
                                  "postures_per_s": size / seconds,
                                  "statuses": {int(k): int(v) for k, v in zip(

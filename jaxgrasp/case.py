@@ -138,7 +138,7 @@ def parse_rews(obj) -> np.ndarray:
     if np.linalg.norm(gravity) == 0:
         raise CaseError("rews.gravity", "expected a non-zero direction")
     cm = _array(obj["cm_deviation"], "rews.cm_deviation", (3,), nonnegative=True)
-    return rews.unique_vertices(rews.load_vertices(load, gravity, cm))
+    return rews.unique_vertices(rews.load_vertices(load, gravity, cm, xp=np))
 
 
 def _parse_contact(obj, index, model, nq_expected):

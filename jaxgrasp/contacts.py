@@ -121,8 +121,8 @@ def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
     model = ContactModel(model)
     if with_stiffness is None:
         with_stiffness = bool(np.all(np.asarray(hand.stiffness) > 0))
-    with jax.ensure_compile_time_eval():
-        vertices = jnp.asarray(rews.unique_vertices(rews.load_vertices(load, gravity, cm_deviation)))
+    vertices = jnp.asarray(rews.unique_vertices(
+        rews.load_vertices(load, gravity, cm_deviation, xp=np)))
 
     def tile(a):
         a = jnp.asarray(a)

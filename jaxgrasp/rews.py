@@ -15,18 +15,20 @@ import numpy as np
 CORNERS = np.array(list(itertools.product((1.0, -1.0), repeat=3)))  # (8, 3)
 
 
-def load_vertices(load, gravity, cm_deviation):
+def load_vertices(load, gravity, cm_deviation, xp=jnp):
     """(9, 6): the zero wrench and [f; r x f] at the 8 CM-box corners, f = load * g/|g|.
 
     Duplicates (a zero half-width, or a corner offset along g) are kept so the
-    shape is static; `unique_vertices` removes them.
+    shape is static; `unique_vertices` removes them. xp: the array module, jnp
+    (traceable: vmap over loads and boxes) or np (concrete settings: a few
+    microseconds where jnp's eager dispatch takes milliseconds).
     """
-    g = jnp.asarray(gravity)
-    force = load * g / jnp.linalg.norm(g)
-    corners = jnp.asarray(CORNERS) * jnp.asarray(cm_deviation)
-    moments = jnp.cross(corners, force)
-    loaded = jnp.concatenate([jnp.broadcast_to(force, moments.shape), moments], axis=1)
-    return jnp.concatenate([jnp.zeros((1, 6)), loaded], axis=0)
+    g = xp.asarray(gravity, dtype=float)
+    force = load * g / xp.linalg.norm(g)
+    corners = xp.asarray(CORNERS) * xp.asarray(cm_deviation, dtype=float)
+    moments = xp.cross(corners, force)
+    loaded = xp.concatenate([xp.broadcast_to(force, moments.shape), moments], axis=1)
+    return xp.concatenate([xp.zeros((1, 6)), loaded], axis=0)
 
 
 def unique_vertices(vertices, atol=1e-12):
