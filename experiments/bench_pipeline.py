@@ -29,7 +29,8 @@ Solvers, side by side in the same run: HiGHS one LP at a time on this
 machine's CPU (per-LP time from --highs-sample LPs), our PDHG in float64 and
 float32 (with polish), our batched interior-point method in float64 and float32
 (and in float64 with library linear algebra, `IPM(fused=False)`: jnp.linalg
-Cholesky and dots where the default unrolls them, `dense.py`), and MPAX's
+Cholesky and dots where the default unrolls them, `dense.py`; and without the
+active-set polish, whose cost that shows), and MPAX's
 r2HPDHG vmapped (float64, eps 1e-6; up to --mpax-max LPs, its per-LP time is
 reported as measured). Accuracy: max |rho - rho_HiGHS| / max(1, |rho_HiGHS|)
 over the sample HiGHS solved, and the fraction of lanes whose LP status agrees.
@@ -85,7 +86,8 @@ KNOWN_CARDS = {
 SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", IPM()),
            ("ipm f64 rounds of 8", IPM(round_iters=8)),
            ("ipm f64 rounds of 24", IPM(round_iters=24)),
-           ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32"))]
+           ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32")),
+           ("ipm f64 without polish", IPM(polish=False))]
 
 
 def card_peaks(device) -> dict | None:
