@@ -13,7 +13,11 @@ same reason. Above `UNROLL_MAX` the library routines are used.
 
 The margins (18), (26) need spectral norms of many 3 x 3 and 4 x 4 matrices;
 `spectral_norm` takes them from unrolled Jacobi eigenvalues of the Gram matrix,
-in place of a batched SVD (3.4x faster margins on the H100, README).
+in place of a batched SVD (3.4x faster margins on the H100, README), and the
+pseudo-inverses of the 3 x nq finger Jacobians from one-sided Jacobi
+(`pseudo_inverse`). The grasp matrix's factorisation (`grasp.factor`) is an
+unrolled Householder QR (`householder_qr`), and the polish's (A_S^T A_S)^+ an
+unrolled Jacobi eigendecomposition with vectors (`symmetric_eigen`).
 """
 
 from __future__ import annotations
@@ -94,13 +98,16 @@ def spd_solve(M, rhs, fused=True):
 
 def jacobi_sweeps(n: int) -> int:
     """Sweeps that reach float64 precision for n x n (measured on 20,000 random
-    and degenerate matrices: 4 for n <= 3, 5 for n = 4)."""
-    return 4 if n <= 3 else n + 1
+    and degenerate matrices: 4 for n <= 3, 5 for n = 4; for 5 <= n <= 8 matrices
+    with repeated eigenvalues need n + 3, tested)."""
+    return 4 if n <= 3 else 5 if n == 4 else n + 3
 
 
-# Largest n the unrolled scalar Jacobi sweep serves (its graph grows as n^4;
-# the margins need n <= 4, the 3 x 3 and 3 x 4 Gram matrices of (20)-(27)).
-JACOBI_MAX = 4
+# Largest n the unrolled scalar Jacobi sweep serves (one sweep's graph grows as
+# n^3; the sweeps are looped). The margins need n <= 4 (the 3 x 3 and 3 x 4 Gram
+# matrices of (20)-(27)), the polish n = nc r - 5 (7 for four FPC or three soft
+# contacts).
+JACOBI_MAX = 8
 
 
 def jacobi_rotation(apq, app, aqq):
@@ -116,36 +123,53 @@ def jacobi_rotation(apq, app, aqq):
     return c, t * c
 
 
-def symmetric_eigenvalues(S, sweeps=None):
-    """Eigenvalues (n,) of a small symmetric S by cyclic Jacobi rotations, unrolled.
+def symmetric_eigen(S, sweeps=None, vectors=True):
+    """Eigenvalues w (n,) and eigenvectors V (n, n) (columns; S = V diag(w) V^T)
+    of a small symmetric S by cyclic Jacobi rotations, unrolled (V is None
+    without `vectors`).
 
     Each sweep rotates every off-diagonal entry to zero once (`jacobi_rotation`,
-    finite derivatives where a_pq = 0); convergence is quadratic (sweeps:
-    default `jacobi_sweeps(n)`).
+    finite derivatives where a_pq = 0), on scalars, so that vmap makes it
+    elementwise work on the batch in place of a batched library eigh;
+    convergence is quadratic (sweeps: default `jacobi_sweeps(n)`). The
+    eigenvalues are not sorted.
     """
     n = S.shape[-1]
     if n > JACOBI_MAX:
-        raise ValueError(f"symmetric_eigenvalues: expected n <= {JACOBI_MAX}, got a {n} x {n} "
-                         "matrix (the unrolled sweep's graph grows as n^4)")
+        raise ValueError(f"symmetric_eigen: expected n <= {JACOBI_MAX}, got a {n} x {n} "
+                         "matrix (the unrolled sweep's graph grows as n^3)")
     sweeps = jacobi_sweeps(n) if sweeps is None else sweeps
 
-    def sweep(_, M):  # entries as scalars
+    def sweep(_, state):  # entries as scalars
+        M, Vm = state
         A = [[M[i, j] for j in range(n)] for i in range(n)]
+        V = [[Vm[i, j] for j in range(n)] for i in range(n)] if vectors else None
         for p in range(n - 1):
             for q in range(p + 1, n):
                 c, s = jacobi_rotation(A[p][q], A[p][p], A[q][q])
-                # A <- R^T A R with the rotation R in the (p, q) plane.
+                # A <- R^T A R (and V <- V R) with the rotation R in the (p, q) plane.
                 for k in range(n):
                     akp, akq = A[k][p], A[k][q]
                     A[k][p], A[k][q] = c * akp - s * akq, s * akp + c * akq
                 for k in range(n):
                     apk, aqk = A[p][k], A[q][k]
                     A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
-        return jnp.stack([jnp.stack(row) for row in A])
+                if vectors:
+                    for k in range(n):
+                        vkp, vkq = V[k][p], V[k][q]
+                        V[k][p], V[k][q] = c * vkp - s * vkq, s * vkp + c * vkq
+        stack = lambda rows: jnp.stack([jnp.stack(row) for row in rows])  # noqa: E731
+        return stack(A), (stack(V) if vectors else Vm)
 
     # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
-    M = jax.lax.fori_loop(0, sweeps, sweep, S)
-    return jnp.diagonal(M)
+    start = jnp.eye(n, dtype=S.dtype) if vectors else jnp.zeros((), S.dtype)
+    M, V = jax.lax.fori_loop(0, sweeps, sweep, (S, start))
+    return jnp.diagonal(M), (V if vectors else None)
+
+
+def symmetric_eigenvalues(S, sweeps=None):
+    """Eigenvalues (n,) of a small symmetric S (`symmetric_eigen` without vectors)."""
+    return symmetric_eigen(S, sweeps, vectors=False)[0]
 
 
 def spectral_norm(X, sweeps=None):

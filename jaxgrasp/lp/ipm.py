@@ -226,10 +226,8 @@ class IPM:
         x, y = st.x * lane.col_scale, st.y[:m] * lane.row_scale
         status, polished = st.status, jnp.zeros((), bool)
         if self.polish:
-            # The polish keeps the library pseudo-inverse: a Tikhonov-shifted
-            # unrolled Cholesky, tried, rejected a lane of the accuracy test.
             xp, yp, ok = polish(lp, x, y, lane.lower, lane.upper,
-                                self.tolerances(lp.A.dtype)[3])
+                                self.tolerances(lp.A.dtype)[3], fused=self.fused)
             ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
             x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
             status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok

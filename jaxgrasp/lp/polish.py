@@ -11,13 +11,22 @@ within `tol` relative; then it is an exact optimal solution with exact duals.
 
 import jax.numpy as jnp
 
+from .. import dense
 
-def _gram_pinv(M, rcond):
+
+def _gram_pinv(M, rcond, fused=True):
     """(M^T M)^+ (n x n) by an eigendecomposition of the small Gram matrix.
 
     Cheaper than an SVD of the tall M; eigenvalues below rcond^2 max are cut.
+    fused: the eigendecomposition is Jacobi's, unrolled (`dense.symmetric_eigen`:
+    elementwise work on a vmapped batch, where a library eigh is one batched
+    call), up to `dense.JACOBI_MAX`; else, and above it, the library's.
     """
-    w, V = jnp.linalg.eigh(M.T @ M)
+    gram = M.T @ M
+    if fused and gram.shape[-1] <= dense.JACOBI_MAX:
+        w, V = dense.symmetric_eigen(gram)
+    else:
+        w, V = jnp.linalg.eigh(gram)
     keep = w > (rcond**2) * jnp.max(w)
     w_inv = jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)
     return (V * w_inv) @ V.T
@@ -30,11 +39,12 @@ def _gram_pinv(M, rcond):
 RATIOS = (1.0, 1e2, 1e4, 1e6)
 
 
-def polish(lp, x, y, lower, upper, tol, ratios=RATIOS):
-    """(x, y, accepted) from an approximate primal-dual point (unscaled LP)."""
+def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=True):
+    """(x, y, accepted) from an approximate primal-dual point (unscaled LP);
+    fused: Jacobi's eigendecomposition (`_gram_pinv`)."""
     best = None
     for ratio in ratios:
-        cand = polish_once(lp, x, y, lower, upper, tol, ratio)
+        cand = polish_once(lp, x, y, lower, upper, tol, ratio, fused)
         if best is None:
             best = cand
         else:
@@ -43,7 +53,7 @@ def polish(lp, x, y, lower, upper, tol, ratios=RATIOS):
     return best
 
 
-def polish_once(lp, x, y, lower, upper, tol, ratio):
+def polish_once(lp, x, y, lower, upper, tol, ratio, fused=True):
     """One polish attempt with active rows: dual > ratio * slack (normalised)."""
     A, b, c = lp.A, lp.b, lp.c
     m, n = A.shape
@@ -63,7 +73,7 @@ def polish_once(lp, x, y, lower, upper, tol, ratio):
 
     M = A_ext * active[:, None]
     rcond = 1e-7 if dtype == jnp.float64 else 1e-3
-    gram_pinv = _gram_pinv(M, rcond)
+    gram_pinv = _gram_pinv(M, rcond, fused)
     residual = M @ x - b_ext * active
     x_p = x - gram_pinv @ (M.T @ residual)  # least-norm move onto the active rows
     y_s = y_ext * active
