@@ -98,16 +98,16 @@ def spd_solve(M, rhs, fused=True):
 
 def jacobi_sweeps(n: int) -> int:
     """Sweeps that reach float64 precision for n x n (measured on 20,000 random
-    and degenerate matrices: 4 for n <= 3, 5 for n = 4; for 5 <= n <= 8 matrices
-    with repeated eigenvalues need n + 3, tested)."""
-    return 4 if n <= 3 else 5 if n == 4 else n + 3
+    and degenerate matrices: 4 for n <= 3, 5 for n = 4)."""
+    return 4 if n <= 3 else 5
 
 
-# Largest n the unrolled scalar Jacobi sweep serves (one sweep's graph grows as
-# n^3; the sweeps are looped). The margins need n <= 4 (the 3 x 3 and 3 x 4 Gram
-# matrices of (20)-(27)), the polish n = nc r - 5 (7 for four FPC or three soft
-# contacts).
-JACOBI_MAX = 8
+# Largest n the unrolled scalar Jacobi sweep serves. The margins need n <= 4 (the
+# 3 x 3 and 3 x 4 Gram matrices of (20)-(27)), the polish's n x n Gram matrix has
+# n = 4 for three FPC contacts. (Tried for the polish up to n = 8, where n + 3
+# sweeps reach float64 also with repeated eigenvalues: at n = 7 the polish was
+# 6.5x slower than the library's eigh on this CPU, bench_pipeline_cpu_s17.)
+JACOBI_MAX = 4
 
 
 def jacobi_rotation(apq, app, aqq):

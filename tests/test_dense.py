@@ -52,11 +52,11 @@ def test_symmetric_eigenvalues_match_eigvalsh(n):
 
 
 def test_symmetric_eigenvalues_refuses_matrices_above_jacobi_max():
-    with pytest.raises(ValueError, match="expected n <= 8, got a 9 x 9"):
+    with pytest.raises(ValueError, match="expected n <= 4, got a 5 x 5"):
         dense.symmetric_eigenvalues(jnp.eye(dense.JACOBI_MAX + 1))
 
 
-@pytest.mark.parametrize("n", [2, 4, 5, 7, 8])
+@pytest.mark.parametrize("n", [2, 3, 4])
 def test_symmetric_eigen_vectors_diagonalise_also_with_repeated_eigenvalues(n):
     """S = V diag(w) V^T with V orthogonal, w equal to numpy's eigenvalues, for
     random S and for S with clusters of equal eigenvalues (integers 0-3 in a
@@ -71,7 +71,7 @@ def test_symmetric_eigen_vectors_diagonalise_also_with_repeated_eigenvalues(n):
         scale = np.maximum(np.max(np.abs(ref), axis=-1), 1e-300)
         assert np.max(np.abs(np.sort(w, axis=-1) - ref).max(axis=-1) / scale) < 1e-13
         rebuilt = V @ (w[:, :, None] * np.swapaxes(V, 1, 2))
-        assert np.max(np.abs(rebuilt - S).max(axis=(1, 2)) / scale) < 5e-13  # one 8 x 8: 1.2e-13
+        assert np.max(np.abs(rebuilt - S).max(axis=(1, 2)) / scale) < 1e-13
         assert np.max(np.abs(np.swapaxes(V, 1, 2) @ V - np.eye(n))) < 1e-13
 
 
