@@ -58,7 +58,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, program, table2  # noqa: E402
-from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
+from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
 from jaxgrasp.types import Status  # noqa: E402
@@ -273,7 +273,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
             entry = {"solver": label, "time_per_lp_s": seconds / size, "lps_per_s": size / seconds,
                      "max_rel_error": err, "status_agreement": agree,
                      "iterations_median": float(np.median(iterations)),
-                     "iterations_max": int(iterations.max()), "x_highs": highs_per_lp * size / seconds}
+                     "iterations_max": int(iterations.max()), "x_highs": highs_per_lp * size / seconds,
+                     "lanes_not_converged": int(np.sum(np.asarray(solution.status)
+                                                       == LPStatus.NOT_CONVERGED))}
             if solver is not None:
                 entry["floor"] = floor(row["lp_shape"], float(np.median(iterations)),
                                        card_peaks(device), 8 if "f64" in label else 4,
@@ -284,8 +286,13 @@ def run_case(name, hand, sizes, args, rows, save, device):
         grad_q = q[:min(chunk, args.gradient_max)]
         _, t = timed(gradient, jnp.asarray(grad_q))
         row["stages_s"]["gradient d rho/dq (IPM, per posture x B)"] = t * size / len(grad_q)
+        # End to end: the fastest solver at the accuracy target (on HiGHS's sample)
+        # that leaves no more lanes unconverged in the whole batch than the IPM.
+        reference_unconverged = next(s["lanes_not_converged"] for s in row["solvers"]
+                                     if s["solver"] == "ipm f64")
         fastest = min((s for s in row["solvers"] if s["solver"].startswith(("pdhg", "ipm"))
-                       and (s["max_rel_error"] or 0) <= 1e-6 and s["status_agreement"] == 1.0),
+                       and (s["max_rel_error"] or 0) <= 1e-6 and s["status_agreement"] == 1.0
+                       and s["lanes_not_converged"] <= reference_unconverged),
                       key=lambda s: s["time_per_lp_s"], default=None)
         if fastest is not None:
             solver = dict(solvers)[fastest["solver"]]
