@@ -70,9 +70,10 @@ class IPM:
     ruiz_iters: equilibration passes before solving; mu_floor: stop (and
     polish) once the mean complementarity s.y/m falls below it (relative); regularization: relative diagonal added to the normal matrix;
     polish: finish with the active-set polish; dtype: "float64"/"float32";
-    fused: the n x n algebra unrolled into elementwise arithmetic (`dense`),
-    else batched library calls (cholesky, cho_solve, dot): the same method,
-    kept for the side-by-side benchmark.
+    fused: the n x n algebra unrolled into elementwise arithmetic (`dense`; the
+    polish's eigendecomposition too, for n <= `dense.JACOBI_MAX`), else batched
+    library calls (cholesky, cho_solve, dot, eigh): the same method, kept for
+    the side-by-side benchmark.
     """
 
     eps_abs: float | None = None  # default 1e-9 (float64), 1e-5 (float32)
