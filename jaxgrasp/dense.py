@@ -158,13 +158,26 @@ def symmetric_eigen(S, sweeps=None, vectors=True):
                     for k in range(n):
                         vkp, vkq = V[k][p], V[k][q]
                         V[k][p], V[k][q] = c * vkp - s * vkq, s * vkp + c * vkq
-        stack = lambda rows: jnp.stack([jnp.stack(row) for row in rows])  # noqa: E731
-        return stack(A), (stack(V) if vectors else Vm)
+        return _stack_rows(A), (_stack_rows(V) if vectors else Vm)
 
     # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
     start = jnp.eye(n, dtype=S.dtype) if vectors else jnp.zeros((), S.dtype)
     M, V = jax.lax.fori_loop(0, sweeps, sweep, (S, start))
     return jnp.diagonal(M), (V if vectors else None)
+
+
+def _stack_rows(rows):
+    """The n x n array of a list of rows of scalars."""
+    return jnp.stack([jnp.stack(row) for row in rows])
+
+
+def eigh(S, fused=True):
+    """(w, V) of a small symmetric S: Jacobi's (`symmetric_eigen`, unsorted) when
+    fused and n <= JACOBI_MAX, else `jnp.linalg.eigh` (as `cholesky` falls back
+    above UNROLL_MAX)."""
+    if fused and S.shape[-1] <= JACOBI_MAX:
+        return symmetric_eigen(S)
+    return jnp.linalg.eigh(S)
 
 
 def symmetric_eigenvalues(S, sweeps=None):

@@ -75,6 +75,19 @@ def test_symmetric_eigen_vectors_diagonalise_also_with_repeated_eigenvalues(n):
         assert np.max(np.abs(np.swapaxes(V, 1, 2) @ V - np.eye(n))) < 1e-13
 
 
+@pytest.mark.parametrize("n, fused", [(4, True), (4, False), (7, True)])
+def test_eigh_diagonalises_by_jacobi_or_the_library(n, fused):
+    """dense.eigh: Jacobi up to JACOBI_MAX when fused, the library otherwise."""
+    rng = np.random.default_rng(n)
+    X = rng.normal(size=(64, n, n))
+    S = X @ np.swapaxes(X, 1, 2)
+    w, V = (np.asarray(a) for a in jax.vmap(lambda a: dense.eigh(a, fused))(jnp.asarray(S)))
+    np.testing.assert_allclose(np.sort(w, axis=-1), np.linalg.eigvalsh(S), rtol=0,
+                               atol=1e-12 * np.abs(S).max())
+    np.testing.assert_allclose(V @ (w[:, :, None] * np.swapaxes(V, 1, 2)), S, rtol=0,
+                               atol=1e-12 * np.abs(S).max())
+
+
 @pytest.mark.parametrize("shape", [(3, 3), (4, 3), (3, 4), (4, 4)])
 def test_spectral_norm_matches_numpy_also_for_degenerate_matrices(shape):
     rng = np.random.default_rng(sum(shape))

@@ -18,15 +18,11 @@ def _gram_pinv(M, rcond, fused=True):
     """(M^T M)^+ (n x n) by an eigendecomposition of the small Gram matrix.
 
     Cheaper than an SVD of the tall M; eigenvalues below rcond^2 max are cut.
-    fused: the eigendecomposition is Jacobi's, unrolled (`dense.symmetric_eigen`:
+    fused: the eigendecomposition is Jacobi's, unrolled (`dense.eigh`:
     elementwise work on a vmapped batch, where a library eigh is one batched
     call), up to `dense.JACOBI_MAX`; else, and above it, the library's.
     """
-    gram = M.T @ M
-    if fused and gram.shape[-1] <= dense.JACOBI_MAX:
-        w, V = dense.symmetric_eigen(gram)
-    else:
-        w, V = jnp.linalg.eigh(gram)
+    w, V = dense.eigh(M.T @ M, fused)
     keep = w > (rcond**2) * jnp.max(w)
     w_inv = jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)
     return (V * w_inv) @ V.T
