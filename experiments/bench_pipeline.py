@@ -310,6 +310,17 @@ def run_case(name, hand, sizes, args, rows, save, device):
                 out = whole(part)
                 statuses.append(np.asarray(out.status)[:real])
                 seconds += time.perf_counter() - t0
+            # Where one chunk's time goes: each step waits for the device before
+            # the next starts (so the sum exceeds the overlapped end-to-end time).
+            first = _pad(jnp.asarray(q), 0, chunk, size)[0]
+            breakdown = {}
+            t0 = time.perf_counter()
+            problem_first = problem_of(jax.block_until_ready(contacts_of(first)))
+            breakdown["contacts and problem"] = time.perf_counter() - t0
+            solve(problem_first, solver=solver, step_seconds=breakdown)
+            row["end_to_end_steps_s"] = breakdown
+            print("  end to end by step (one chunk): " + ", ".join(
+                f"{k} {v:.4f} s" for k, v in breakdown.items()), flush=True)
             profile = cProfile.Profile()
             profile.enable()
             whole(_pad(jnp.asarray(q), 0, chunk, size)[0]).status

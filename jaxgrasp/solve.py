@@ -9,6 +9,8 @@ assigns each grasp its Status.
 
 from __future__ import annotations
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -228,8 +230,25 @@ class GraspSolution:
         }
 
 
-def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None" = None
-          ) -> GraspSolution:
+class _StepClock:
+    """Seconds per step of `solve` into a dict, each step ended by
+    `block_until_ready` (so that device work is charged to the step that
+    queued it); a no-op without a dict."""
+
+    def __init__(self, seconds: dict | None):
+        self.seconds, self.last = seconds, time.perf_counter()
+
+    def step(self, name: str, *outputs):
+        if self.seconds is None:
+            return
+        jax.block_until_ready(outputs)
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self.last
+        self.last = now
+
+
+def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None" = None,
+          *, step_seconds: dict | None = None) -> GraspSolution:
     """Solve LP (29) (or (6), by problem.formulation) for one grasp or a batch.
 
     problem: a GraspProblem; a batch has a leading axis on every leaf.
@@ -238,11 +257,16 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
       the last posture-search step): its primal-dual point starts the solver.
     Where the LP is not solved, phase 1 (`feasibility_lp`) measures how far the
     grasp is from friction-feasible; a positive violation is friction_infeasible.
+    step_seconds: a dict to receive the seconds of each step ("program",
+      "solve", "phase 1", "readout", "status"), for benchmarks: every step
+      then waits for the device, which costs the overlap of host and device.
     Returns a GraspSolution with a Status per grasp.
     """
+    clock = _StepClock(step_seconds)
     solver = HiGHS() if solver is None else solver
     batched = np.ndim(problem.rews) == 3
     program = (_build_batch if batched else _build_one)(problem)
+    clock.step("program", program)
     valid = np.asarray(program.valid)
     feasible = np.asarray(program.friction_feasible)
     mask = valid & feasible
@@ -251,19 +275,23 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
         start = {"x0": np.nan_to_num(np.asarray(warm_start.lp.x)),
                  "y0": np.nan_to_num(np.asarray(warm_start.lp.y))}
     lp_solution = solver.solve(program.lp, mask=mask, **start)
+    clock.step("solve", lp_solution)
     lp_status = np.asarray(lp_solution.status)
     violation = np.where(mask, 0.0, np.nan)
     retry = mask & (lp_status != LPStatus.OPTIMAL)
     if np.any(retry):
         violation = np.where(retry, phase_one(solver, program.lp, retry), violation)
+    clock.step("phase 1")
     scale = 1.0 + np.asarray(jnp.max(jnp.abs(program.lp.b), axis=-1))
     # On the program's devices (a solver may have sharded its batch over several).
     x = jnp.nan_to_num(jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding))
     readout = (_read_batch if batched else _read_one)(problem, program, x)
+    clock.step("readout", readout)
     status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
                           VIOLATION_TOL * scale)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
     readout = _hide_unsolved(readout, jnp.asarray(solved))
+    clock.step("status", readout)
     return GraspSolution(status=status if batched else status.reshape(()),
                          violation=violation if batched else violation.reshape(()),
                          readout=readout, margins=program.margins, lp=lp_solution,

@@ -61,3 +61,13 @@ def test_solve_batch_matches_single_grasps_and_hides_unsolved(batch):
         if not np.isnan(float(one.violation)):
             np.testing.assert_allclose(out.violation[i], float(one.violation), rtol=1e-6,
                                        atol=1e-9)
+
+
+def test_step_seconds_times_each_step_and_changes_nothing(batch):
+    plain = solve(batch, solver=IPM())
+    seconds = {}
+    timed = solve(batch, solver=IPM(), step_seconds=seconds)
+    assert list(seconds) == ["program", "solve", "phase 1", "readout", "status"]
+    assert all(v >= 0.0 for v in seconds.values())
+    np.testing.assert_array_equal(timed.status, plain.status)
+    np.testing.assert_array_equal(np.asarray(timed.rho), np.asarray(plain.rho))
