@@ -17,7 +17,7 @@ above --chunk the work runs in chunks and the times add up):
   G, E       grasp matrix, pseudo-inverse, null basis E (`grasp.factor`: one
              Householder QR), beside the three SVDs it replaced
   margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone,
-             beside the library-pinv form it replaced
+             beside it on every joint (before Contacts.chain) and with a library pinv
   LP         contacts -> the whole collapsed LP (29) (the GraspProblem, G, E, margins)
   solve      each LP solver on those LPs
   gradient   d rho*/dq (envelope theorem through the LP value, batched)
@@ -207,9 +207,15 @@ def run_case(name, hand, sizes, args, rows, save, device):
 
     ge = jax.jit(jax.vmap(program.grasp_terms))
     ge_svd = jax.jit(jax.vmap(grasp_terms_svd))
-    jacobian_margin = jax.jit(jax.vmap(lambda p: margins.jacobian_uncertainty(
-        p.contacts.jacobian, p.contacts.jacobian_dq, p.contacts.joint_mask, p.p_max_object,
-        p.p_max_finger)))
+    def jacobian_margin_of(p, chain):
+        return margins.jacobian_uncertainty(p.contacts.jacobian, p.contacts.jacobian_dq,
+                                            p.contacts.joint_mask, chain, p.p_max_object,
+                                            p.p_max_finger)
+
+    jacobian_margin = jax.jit(jax.vmap(lambda p: jacobian_margin_of(p, p.contacts.chain)))
+    # Every joint as the chain: (26) as computed before `Contacts.chain`.
+    jacobian_margin_all = jax.jit(jax.vmap(lambda p: jacobian_margin_of(
+        p, jnp.broadcast_to(jnp.arange(p.contacts.num_joints), p.contacts.joint_mask.shape))))
     jacobian_margin_library = jax.jit(jax.vmap(jacobian_uncertainty_library_pinv))
     margin = jax.jit(jax.vmap(lambda p: margins.compute_margins(p, program.grasp_terms(p)[0])))
     assemble = jax.jit(jax.vmap(program.build_program))
@@ -248,6 +254,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
         row["stages_s"]["margins (with G+)"] = t * size / chunk
         _, t = timed(jacobian_margin, sub)
         row["stages_s"]["margins: Jacobian part (26)"] = t * size / chunk
+        _, t = timed(jacobian_margin_all, sub)
+        row["stages_s"]["margins: Jacobian part (26), every joint (before Contacts.chain)"] = (
+            t * size / chunk)
         _, t = timed(jacobian_margin_library, sub)
         row["stages_s"]["margins: Jacobian part (26), library pinv (before "
                         "dense.pseudo_inverse)"] = t * size / chunk
@@ -347,8 +356,8 @@ def run_case(name, hand, sizes, args, rows, save, device):
 
 def jacobian_uncertainty_library_pinv(problem):
     """(26) as `margins.jacobian_uncertainty` computed it before
-    `dense.pseudo_inverse` (a batched library SVD per contact), for the
-    side-by-side timing."""
+    `dense.pseudo_inverse` (a batched library SVD per contact) and
+    `Contacts.chain` (every joint), for the side-by-side timing."""
     c = problem.contacts
     pinv = jnp.linalg.pinv(c.jacobian[:, :3, :])
     products = jnp.einsum("cakl,clb->ckab", c.jacobian_dq, pinv)

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import frames, grasp, rews
-from .types import ContactModel, Contacts, Formulation, GraspProblem, NmuFriction
+from .types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
+                    chain_indices)
 
 UNIT_TOL = 1e-6  # |norm - 1| allowed for normals and tangents, and |t . n|
 
@@ -184,6 +185,15 @@ def joint_mask_from_jacobians(jacobian, jacobian_dq, finger):
     return (same_finger.astype(float) @ moves.astype(float) > 0).astype(float)
 
 
+def case_chain(joint_mask, jacobian_dq):
+    """`Contacts.chain` of a case: the joints of each contact's finger and any
+    joint its Jacobian's q-derivative names (a superset of the support of J and
+    dJ/dq, so that (26) on the chain is exact), padded to K = nq, so that the
+    cases of one hand stack into a batch."""
+    support = (joint_mask > 0) | np.any(jacobian_dq != 0, axis=(1, 2))
+    return chain_indices(support, joint_mask.shape[-1])
+
+
 def parse_case(obj: Any) -> GraspProblem:
     """Validate one decoded JSON case and build its GraspProblem (float64)."""
     _check_fields(obj, "", TOP_FIELDS,
@@ -226,12 +236,13 @@ def parse_case(obj: Any) -> GraspProblem:
             raise CaseError("p_max_object", f"P_max = {p_max['p_max_object']:g} m must be "
                             f"below 2 * contacts[{i}].radius = {2.0 / k:g} m (9)")
     _check_grasp_rank(position, normal, model)
+    joint_mask = joint_mask_from_jacobians(jacobian, jacobian_dq, finger)
     contacts = Contacts(
         position=jnp.asarray(position), normal=jnp.asarray(normal),
         tangent=jnp.asarray(tangent), curvature=jnp.asarray(curvature),
         jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
-        joint_mask=jnp.asarray(joint_mask_from_jacobians(jacobian, jacobian_dq, finger)),
-        finger=jnp.asarray(finger))
+        joint_mask=jnp.asarray(joint_mask),
+        finger=jnp.asarray(finger), chain=jnp.asarray(case_chain(joint_mask, jacobian_dq)))
     return GraspProblem(
         contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau_max),
         mu_s=jnp.asarray(mu_s), mu_m=jnp.asarray(mu_m),

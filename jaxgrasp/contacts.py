@@ -29,7 +29,7 @@ import numpy as np
 
 from . import frames, objects, rews
 from . import hand as hand_lib
-from .types import ContactModel, Contacts, GraspProblem
+from .types import ContactModel, Contacts, GraspProblem, chain_indices
 
 
 class Pose(NamedTuple):
@@ -69,6 +69,15 @@ def hand_to_object(hand_pose: Pose, object_pose: Pose):
     return rot, shift
 
 
+def finger_chain(hand: hand_lib.Hand, fingers: tuple) -> np.ndarray:
+    """`Contacts.chain` (nc, K) of fingertips `fingers`: each finger's chain
+    joints (static, from the hand), padded to the hand's longest chain K."""
+    support = np.zeros((len(fingers), hand.num_joints), bool)
+    for row, f in enumerate(fingers):
+        support[row, list(hand.finger_chains[f])] = True
+    return chain_indices(support, max(len(c) for c in hand.finger_chains))
+
+
 @functools.partial(jax.jit, static_argnames=("fingers", "model"))
 def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: ContactModel,
                      hand_pose: Pose = IDENTITY, object_pose: Pose = IDENTITY) -> PostureContacts:
@@ -101,7 +110,8 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
     contacts = Contacts(
         position=points, normal=normal, tangent=jax.vmap(frames.default_tangent)(normal),
         curvature=curvature, jacobian=jacobian, jacobian_dq=jac_dq,
-        joint_mask=hand.finger_joints[idx], finger=jnp.asarray(idx))
+        joint_mask=hand.finger_joints[idx], finger=jnp.asarray(idx),
+        chain=jnp.asarray(finger_chain(hand, fingers)))
     return PostureContacts(contacts=contacts, signed_distance=signed, tip_point=tip_point_obj)
 
 

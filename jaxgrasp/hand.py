@@ -64,7 +64,8 @@ class Hand:
     tau_max (nq,) joint torque limits [N m]; stiffness (nq,) joint stiffness K
     of (1) [N m / rad]; q_lower, q_upper (nq,) joint ranges; finger_joints
     (nf, nq) 1 where joint k moves fingertip f.
-    Static: name, finger_names, joint_names, and the fingerprint (SHA-1 of the
+    Static: name, finger_names, joint_names, finger_chains (per finger, the
+    indices of the joints of finger_joints), and the fingerprint (SHA-1 of the
     compiled model) under which `mj`, the compiled MjModel, is kept.
     """
 
@@ -81,6 +82,7 @@ class Hand:
     finger_names: tuple = static_field()
     joint_names: tuple = static_field()
     fingerprint: str = static_field()
+    finger_chains: tuple = static_field()
 
     @property
     def mj(self) -> mujoco.MjModel:
@@ -311,13 +313,15 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     limited = mj.jnt_limited.astype(bool)
     lower = np.where(limited, mj.jnt_range[:, 0], -np.inf)
     upper = np.where(limited, mj.jnt_range[:, 1], np.inf)
+    finger_joints = np.stack([_chain_joints(mj, t[1]) for t in tips])
     return Hand(
         model=mjx.put_model(mj), tip_center=jnp.asarray(np.stack([t[2] for t in tips])),
         tip_radius=jnp.asarray([t[3] for t in tips]), tau_max=jnp.asarray(tau),
         stiffness=jnp.asarray(kp), q_lower=jnp.asarray(lower), q_upper=jnp.asarray(upper),
-        finger_joints=jnp.asarray(np.stack([_chain_joints(mj, t[1]) for t in tips])),
+        finger_joints=jnp.asarray(finger_joints),
         tip_body=tuple(t[1] for t in tips), name=name, finger_names=tuple(t[0] for t in tips),
-        joint_names=joint_names, fingerprint=_remember(mj))
+        joint_names=joint_names, fingerprint=_remember(mj),
+        finger_chains=tuple(tuple(int(k) for k in np.flatnonzero(row)) for row in finger_joints))
 
 
 # -------------------------------------------------------------- kinematics

@@ -65,14 +65,30 @@ def wrench_uncertainty(G_pinv, normal, p_max_object, model: ContactModel):
     return jax.vmap(dense.spectral_norm)(moment_part) * p_max_object
 
 
-def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, p_max_object, p_max_finger):
-    """(26): pJ_max (nc, nq); the position rows of J and their q-derivative."""
-    position_rows = jacobian[:, :3, :]
-    pinv = jax.vmap(dense.pseudo_inverse)(position_rows)  # (nc, nq, 3), one-sided Jacobi
-    # d[J_c^T]_k / dq is (3, nq): [a, l] = dJ_c[a, k] / dq_l.
-    products = jnp.einsum("cakl,clb->ckab", jacobian_dq, pinv)
+def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, chain, p_max_object, p_max_finger):
+    """(26): pJ_max (nc, nq); the position rows of J and their q-derivative.
+
+    Computed on each contact's chain (`Contacts.chain`, K joints): J_c and
+    d[J_c^T]_k / dq vanish off it, so J_c+ has zero rows there and the product
+    is that of the K-column blocks, exactly; K x K instead of nq x nq blocks
+    and K norms per contact instead of nq (the stand-in: 3 of 12).
+    """
+    on_chain = chain >= 0
+    index = jnp.where(on_chain, chain, 0)
+    keep = on_chain.astype(jacobian.dtype)
+    position_rows = jnp.take_along_axis(jacobian[:, :3, :], index[:, None, :], axis=2)
+    position_rows = position_rows * keep[:, None, :]  # (nc, 3, K); padding columns 0
+    dq = jnp.take_along_axis(jacobian_dq, index[:, None, :, None], axis=2)
+    dq = jnp.take_along_axis(dq, index[:, None, None, :], axis=3)
+    dq = dq * keep[:, None, :, None] * keep[:, None, None, :]  # (nc, 3, K, K)
+    pinv = jax.vmap(dense.pseudo_inverse)(position_rows)  # (nc, K, 3), one-sided Jacobi
+    # d[J_c^T]_k / dq is (3, K): [a, l] = dJ_c[a, k] / dq_l.
+    products = jnp.einsum("cakl,clb->ckab", dq, pinv)
     bound = jax.vmap(jax.vmap(dense.spectral_norm))(products) * p_max_object
-    return (bound + p_max_finger) * joint_mask
+    rows = jnp.arange(chain.shape[0])[:, None]
+    full = jnp.zeros(joint_mask.shape, bound.dtype).at[rows, index].add(
+        (bound + p_max_finger) * keep)
+    return full * joint_mask
 
 
 def compute_margins(problem: GraspProblem, G_pinv) -> Margins:
@@ -106,7 +122,7 @@ def compute_margins(problem: GraspProblem, G_pinv) -> Margins:
         nmu_moment=nmu_moment,
         jacobian_max=jacobian_uncertainty(
             contacts.jacobian, contacts.jacobian_dq, contacts.joint_mask,
-            p_obj, p_fin),
+            contacts.chain, p_obj, p_fin),
         mu_max=mu_max,
     )
 

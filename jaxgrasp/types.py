@@ -13,6 +13,7 @@ import enum
 from typing import Any
 
 import jax
+import numpy as np
 
 Array = Any
 
@@ -116,7 +117,12 @@ class Contacts:
         of the position rows (used by (26));
       joint_mask (nc, nq): 1 where joint k lies on contact c's kinematic chain
         (the sum over j of (28));
-      finger (nc,) int: finger index of each contact.
+      finger (nc,) int: finger index of each contact;
+      chain (nc, K) int: the joints that can move contact c (its chain's),
+        padded with -1 (`chain_indices`): every column of jacobian and every
+        k and l of jacobian_dq outside it is zero, and so is joint_mask, so
+        that (26) is computed on K x K blocks instead of nq x nq (K = nq
+        where the chains are not known).
     """
 
     position: Array
@@ -127,6 +133,7 @@ class Contacts:
     jacobian_dq: Array
     joint_mask: Array
     finger: Array
+    chain: Array
 
     @property
     def num_contacts(self) -> int:
@@ -135,6 +142,21 @@ class Contacts:
     @property
     def num_joints(self) -> int:
         return self.jacobian.shape[-1]
+
+
+def chain_indices(support, length: int | None = None) -> np.ndarray:
+    """`Contacts.chain` (n, length) int from a support (n, nq) of booleans: the
+    indices where each row is true, ascending, padded with -1 to `length`
+    (default: the longest row)."""
+    support = np.asarray(support, bool)
+    rows = [np.flatnonzero(row) for row in support]
+    length = max((len(r) for r in rows), default=0) if length is None else length
+    if any(len(r) > length for r in rows):
+        raise ValueError(f"chain_indices: a row has more than length = {length} joints")
+    out = np.full((len(rows), length), -1, dtype=np.int32)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
 
 
 @pytree_dataclass

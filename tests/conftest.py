@@ -21,7 +21,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxgrasp import frames, rews  # noqa: E402
-from jaxgrasp.types import ContactModel, Contacts, Formulation, GraspProblem  # noqa: E402
+from jaxgrasp.types import (ContactModel, Contacts, Formulation, GraspProblem,  # noqa: E402
+                            chain_indices)
 
 
 def random_problem(seed, model="fpc", num_contacts=3, formulation="uncertain", p_max=0.002,
@@ -62,7 +63,8 @@ def random_problem(seed, model="fpc", num_contacts=3, formulation="uncertain", p
         tangent=jnp.asarray(tangent),
         curvature=jnp.full(num_contacts, 0.0 if flat else 1.0 / radius),
         jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
-        joint_mask=jnp.asarray(mask), finger=jnp.arange(num_contacts))
+        joint_mask=jnp.asarray(mask), finger=jnp.arange(num_contacts),
+        chain=jnp.asarray(chain_indices(mask)))
     return GraspProblem(
         contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau),
         mu_s=jnp.asarray(0.5), mu_m=jnp.asarray(0.02 if model is ContactModel.SOFT else 0.0),

@@ -147,3 +147,11 @@ def test_joint_mask_groups_joints_by_finger():
     dq[2, 0, 3, 2] = 0.5
     mask = joint_mask_from_jacobians(jac2, dq, np.array([0, 1, 2]))
     np.testing.assert_array_equal(mask[2], [0, 0, 1, 1])
+
+
+def test_case_chain_covers_every_joint_the_derivative_names():
+    from jaxgrasp.case import case_chain
+    mask = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    dq = np.zeros((2, 3, 4, 4))
+    dq[1, 2, 2, 3] = 0.7  # d J[1, :, 2] / d q_3: joint 3 is off the mask but not zero in (26)
+    np.testing.assert_array_equal(case_chain(mask, dq), [[0, 1, -1, -1], [2, 3, -1, -1]])

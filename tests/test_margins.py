@@ -69,3 +69,43 @@ def test_conventional_margins_vanish(make_problem):
     np.testing.assert_allclose(m.wrench_max, 0.0)
     np.testing.assert_allclose(m.jacobian_max, 0.0)
     np.testing.assert_allclose(m.mu_eq, float(problem.mu_s))
+
+
+def test_chain_indices_pad_with_minus_one():
+    from jaxgrasp.types import chain_indices
+    support = np.array([[0, 1, 1, 0], [1, 0, 0, 1], [0, 0, 0, 0]], bool)
+    np.testing.assert_array_equal(chain_indices(support), [[1, 2], [0, 3], [-1, -1]])
+    np.testing.assert_array_equal(chain_indices(support, 3)[0], [1, 2, -1])
+    with pytest.raises(ValueError, match="length"):
+        chain_indices(support, 1)
+
+
+@pytest.mark.parametrize("hand_name", ["kanazawa_standin", "shadow"])
+def test_jacobian_margin_on_the_chain_matches_numpy_on_every_joint(hand_name):
+    """(26) on each contact's chain (padded with -1 for the Shadow hand's
+    shorter chains) against numpy over all nq joints, at a posture of the hand."""
+    from jaxgrasp import contacts as contacts_lib
+    from jaxgrasp import objects
+    from jaxgrasp.hand import load_hand
+    hand = load_hand(hand_name)
+    fingers = tuple(range(hand.num_fingers))
+    q = np.asarray(hand.q_start) + 0.05
+    obj = objects.parse_object_spec("cylinder:r=0.04,h=0.05")
+    c = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, "fpc").contacts
+    chain, mask = np.asarray(c.chain), np.asarray(c.joint_mask)
+    lengths = [len(ch) for ch in hand.finger_chains]
+    assert chain.shape == (len(fingers), max(lengths))
+    for i in range(len(fingers)):
+        assert set(chain[i][chain[i] >= 0]) == set(np.flatnonzero(mask[i]))
+    if hand_name == "shadow":
+        assert min(lengths) < max(lengths)  # some chains are padded
+    p_obj, p_fin = 0.003, 0.001
+    got = np.asarray(margins_lib.jacobian_uncertainty(c.jacobian, c.jacobian_dq, c.joint_mask,
+                                                      c.chain, p_obj, p_fin))
+    for i in range(len(fingers)):
+        J, dJ = np.asarray(c.jacobian[i, :3]), np.asarray(c.jacobian_dq[i])
+        for k in range(c.num_joints):
+            expected = 0.0
+            if mask[i, k]:
+                expected = np.linalg.norm(dJ[:, k, :] @ np.linalg.pinv(J), 2) * p_obj + p_fin
+            assert got[i, k] == pytest.approx(expected, rel=1e-12, abs=1e-15)
