@@ -13,7 +13,8 @@ compilation (each stage's time is the fastest of three calls after a warm-up
 call, each solver's the second of two, ended by jax.block_until_ready; for B
 above --chunk the work runs in chunks and the times add up):
 
-  contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX)
+  contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX);
+             and dJ/dq alone, closed form beside forward-mode AD (before)
   G, E       grasp matrix, pseudo-inverse, null basis E (`grasp.factor`: one
              Householder QR), beside the three SVDs it replaced
   margins    the uncertainty margins (8)-(28); and their Jacobian part (26) alone,
@@ -58,6 +59,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, program, table2  # noqa: E402
+from jaxgrasp import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
@@ -202,6 +204,11 @@ def run_case(name, hand, sizes, args, rows, save, device):
         return jax.vmap(lambda qi: contacts.posture_contacts(hand, qi, obj, fingers, model)
                         .contacts)(q)
 
+    tip_local = jnp.asarray(np.random.default_rng(2).normal(scale=0.01, size=(hand.num_fingers, 3)))
+    jacobian_dq = jax.jit(jax.vmap(lambda qi: hand_lib.point_jacobian_dq(hand, qi, tip_local)))
+    jacobian_dq_ad = jax.jit(jax.vmap(jax.jacfwd(
+        lambda qi: hand_lib.point_jacobians(hand, qi, tip_local)[0])))
+
     def problem_of(c):
         return contacts.grasp_problem(c, hand, batch=c.position.shape[0], **settings)
 
@@ -244,6 +251,11 @@ def run_case(name, hand, sizes, args, rows, save, device):
                "base_postures": len(base), "batch": size,
                "chunk": chunk, "stages_s": {}, "solvers": []}
         c, row["stages_s"]["contacts"] = chunked(contacts_of, jnp.asarray(q), chunk)
+        q_sub = jnp.asarray(q[:chunk])
+        _, t = timed(jacobian_dq, q_sub)
+        row["stages_s"]["contacts: dJ/dq (closed form)"] = t * size / len(q_sub)
+        _, t = timed(jacobian_dq_ad, q_sub)
+        row["stages_s"]["contacts: dJ/dq by forward-mode AD (before)"] = t * size / len(q_sub)
         problem = problem_of(c)
         sub = jax.tree_util.tree_map(lambda a: a[:chunk], problem)
         _, t = timed(ge, sub)

@@ -367,8 +367,38 @@ def point_jacobians(hand: Hand, q, local_points):
 
 
 def point_jacobian_dq(hand: Hand, q, local_points):
-    """(nf, 3, nq, nq) d jacp[f, a, k] / d q_l of body-fixed points (forward-mode AD)."""
-    return jax.jacfwd(lambda qq: point_jacobians(hand, qq, local_points)[0], argnums=0)(q)
+    """(nf, 3, nq, nq) d jacp[f, a, k] / d q_l of body-fixed points, in closed form.
+
+    On one chain the dofs are numbered root to tip, so joint l either moves
+    joint k (l <= k) or is moved by it (l > k). A hinge l <= k turns the whole
+    subchain beyond it, column J_k included, about its axis a_l: dJ_k/dq_l =
+    a_l x J_k (0 for a slide l, which only translates it). For l > k, joint
+    k's axis and anchor stay put while the point moves by J_l: dJ_k/dq_l =
+    a_k x J_l for a hinge k (0 for a slide k, whose column is its axis). Joints
+    off the finger's chain give 0. Equal to forward-mode AD through MJX's
+    kinematics (tested) at a fraction of its cost.
+    """
+    mj = hand.mj
+    dof_joint = np.argsort(mj.jnt_qposadr)  # joint id of each dof (nq == nv)
+    hinge = (mj.jnt_type[dof_joint] == mujoco.mjtJoint.mjJNT_HINGE).astype(float)
+    data = kinematics(hand, q)
+    axis = data.xaxis[dof_joint]  # (nq, 3), world frame
+    jacp = point_jacobians(hand, q, local_points)[0]  # (nf, 3, nq)
+    nq = len(dof_joint)
+    before = np.arange(nq)[None, :] <= np.arange(nq)[:, None]  # [k, l]: l <= k
+    columns = jnp.swapaxes(jacp, 1, 2)  # (nf, nq, 3): J_k as rows
+    # [f, k, l] = a_l x J_k and a_k x J_l.
+    turns_k = jnp.cross(axis[None, None, :, :], columns[:, :, None, :])
+    moves_k = jnp.cross(axis[None, :, None, :], columns[:, None, :, :])
+    weight_turns = before * hinge[None, :]
+    weight_moves = ~before * hinge[:, None]
+    chain = np.zeros((len(hand.finger_chains), nq), bool)  # static, from the model
+    for f, joints in enumerate(hand.finger_chains):
+        chain[f, list(joints)] = True
+    pair = (chain[:, :, None] & chain[:, None, :]).astype(float)  # (nf, nq, nq)
+    d = (turns_k * weight_turns[None, :, :, None]
+         + moves_k * weight_moves[None, :, :, None]) * pair[..., None]
+    return jnp.moveaxis(d, -1, 1)  # (nf, 3, nq, nq): [f, a, k, l]
 
 
 def world_to_local(hand: Hand, q, points):

@@ -81,6 +81,51 @@ def test_jacobian_dq_matches_central_differences_of_c_engine(hand):
         np.testing.assert_allclose(mine[..., k], diff, atol=1e-7, rtol=0)
 
 
+def test_jacobian_dq_closed_form_equals_forward_mode_ad(hand):
+    """The closed form of `point_jacobian_dq` against jax.jacfwd through MJX."""
+    local = jnp.asarray(np.random.default_rng(5).normal(scale=0.01, size=(hand.num_fingers, 3)))
+    for q in random_postures(hand, 3, seed=6):
+        ad = jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, local)[0])(jnp.asarray(q))
+        mine = hand_lib.point_jacobian_dq(hand, jnp.asarray(q), local)
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(ad), atol=1e-14, rtol=0)
+
+
+# Slide and hinge joints mixed, two joints in one body (their order matters), a
+# joint shared by both fingers: the branches of the closed form that the hands lack.
+MIXED_HAND = """<mujoco><worldbody><body name="base">
+  <joint name="s0" type="slide" axis="1 0 0"/><geom size="0.01"/>
+  <body name="a1" pos="0 0.05 0"><joint name="h1" type="hinge" axis="0 0 1"/>
+    <joint name="s2" type="slide" axis="0 1 0.3"/><geom size="0.01"/>
+    <body name="a2" pos="0.04 0.03 0"><joint name="h3" type="hinge" axis="1 0.2 0"/>
+      <geom name="fingertip_a" pos="0.02 0 0.01" size="0.008"/></body></body>
+  <body name="b1" pos="0 -0.05 0"><joint name="h4" type="hinge" axis="0 1 0"/>
+    <geom size="0.01"/><body name="b2" pos="0.05 0 0"><joint name="s5" type="slide" axis="0 0 1"/>
+      <joint name="h6" type="hinge" axis="0 0.6 0.8"/>
+      <geom name="fingertip_b" pos="0.02 0.01 0" size="0.008"/></body></body>
+</body></worldbody></mujoco>"""
+
+
+def test_jacobian_dq_of_slide_and_hinge_joints_matches_c_engine(tmp_path):
+    path = tmp_path / "mixed.xml"
+    path.write_text(MIXED_HAND)
+    names = ["s0", "h1", "s2", "h3", "h4", "s5", "h6"]
+    hand = hand_lib.load_hand(str(path), tau_max={n: 1.0 for n in names})
+    assert hand.finger_chains == ((0, 1, 2, 3), (0, 4, 5, 6))
+    q = np.array([0.01, 0.4, -0.02, 0.7, -0.3, 0.015, 1.1])
+    local = np.random.default_rng(7).normal(scale=0.01, size=(2, 3))
+    mine = np.asarray(hand_lib.point_jacobian_dq(hand, jnp.asarray(q), jnp.asarray(local)))
+    ad = jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, jnp.asarray(local))[0])(
+        jnp.asarray(q))
+    np.testing.assert_allclose(mine, np.asarray(ad), atol=1e-14, rtol=0)
+    h = 1e-6
+    for k in range(hand.num_joints):
+        dq = np.zeros(hand.num_joints)
+        dq[k] = h
+        diff = (c_jacobians(hand, q + dq, local)[0] - c_jacobians(hand, q - dq, local)[0]) / (2 * h)
+        np.testing.assert_allclose(mine[..., k], diff, atol=1e-8, rtol=0)
+    assert np.abs(mine).max() > 0.01  # the derivatives are not trivially zero
+
+
 def test_standin_limits_and_fingers():
     hand = hand_lib.load_hand("kanazawa_standin")
     assert hand.num_joints == 12 and hand.finger_names == ("thumb", "index", "middle", "ring")
