@@ -73,12 +73,18 @@ def test_jacobian_dq_matches_central_differences_of_c_engine(hand):
     q = random_postures(hand, 1, seed=3)[0]
     local = np.random.default_rng(4).normal(scale=0.01, size=(hand.num_fingers, 3))
     mine = np.asarray(jax.jit(hand_lib.point_jacobian_dq)(hand, jnp.asarray(q), local))
-    h = 1e-6
+    np.testing.assert_allclose(mine, c_jacobian_dq(hand, q, local), atol=1e-7, rtol=0)
+
+
+def c_jacobian_dq(hand, q, local, h=1e-6):
+    """(nf, 3, nq, nq) central differences of the C engine's mj_jac rows in q."""
+    columns = []
     for k in range(hand.num_joints):
         dq = np.zeros(hand.num_joints)
         dq[k] = h
-        diff = (c_jacobians(hand, q + dq, local)[0] - c_jacobians(hand, q - dq, local)[0]) / (2 * h)
-        np.testing.assert_allclose(mine[..., k], diff, atol=1e-7, rtol=0)
+        columns.append((c_jacobians(hand, q + dq, local)[0]
+                        - c_jacobians(hand, q - dq, local)[0]) / (2 * h))
+    return np.stack(columns, axis=-1)
 
 
 def test_jacobian_dq_closed_form_equals_forward_mode_ad(hand):
@@ -117,12 +123,7 @@ def test_jacobian_dq_of_slide_and_hinge_joints_matches_c_engine(tmp_path):
     ad = jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, jnp.asarray(local))[0])(
         jnp.asarray(q))
     np.testing.assert_allclose(mine, np.asarray(ad), atol=1e-14, rtol=0)
-    h = 1e-6
-    for k in range(hand.num_joints):
-        dq = np.zeros(hand.num_joints)
-        dq[k] = h
-        diff = (c_jacobians(hand, q + dq, local)[0] - c_jacobians(hand, q - dq, local)[0]) / (2 * h)
-        np.testing.assert_allclose(mine[..., k], diff, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(mine, c_jacobian_dq(hand, q, local), atol=1e-8, rtol=0)
     assert np.abs(mine).max() > 0.01  # the derivatives are not trivially zero
 
 
