@@ -9,7 +9,7 @@ For each chosen fingertip (a sphere of radius R_t centred at c(q)):
   * the contact point on the fingertip, p_f = c - R_t n_out, held fixed in
     the fingertip body: its Jacobian rows d p_f / dq (mj_jac's jacp) and, for
     the soft finger, the spin row n . omega (jacr), and dJ/dq of the position
-    rows by forward-mode AD (the (26) term);
+    rows (the (26) term; closed form, `hand.point_jacobian_dq`);
   * curvature 1/rad at s (0 on flat faces), rad of (9).
 Everything is expressed in the object frame (origin at the estimated CM), the
 frame of the core's grasp problem. Poses are (position (3,), quaternion
