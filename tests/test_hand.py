@@ -90,10 +90,10 @@ def c_jacobian_dq(hand, q, local, h=1e-6):
 def test_jacobian_dq_closed_form_equals_forward_mode_ad(hand):
     """The closed form of `point_jacobian_dq` against jax.jacfwd through MJX."""
     local = jnp.asarray(np.random.default_rng(5).normal(scale=0.01, size=(hand.num_fingers, 3)))
-    for q in random_postures(hand, 3, seed=6):
-        ad = jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, local)[0])(jnp.asarray(q))
-        mine = hand_lib.point_jacobian_dq(hand, jnp.asarray(q), local)
-        np.testing.assert_allclose(np.asarray(mine), np.asarray(ad), atol=1e-14, rtol=0)
+    qs = jnp.asarray(random_postures(hand, 3, seed=6))
+    ad = jax.jit(jax.vmap(jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, local)[0])))(qs)
+    mine = jax.jit(jax.vmap(lambda x: hand_lib.point_jacobian_dq(hand, x, local)))(qs)
+    np.testing.assert_allclose(np.asarray(mine), np.asarray(ad), atol=1e-14, rtol=0)
 
 
 # Slide and hinge joints mixed, two joints in one body (their order matters), a
@@ -119,8 +119,8 @@ def test_jacobian_dq_of_slide_and_hinge_joints_matches_c_engine(tmp_path):
     assert hand.finger_chains == ((0, 1, 2, 3), (0, 4, 5, 6))
     q = np.array([0.01, 0.4, -0.02, 0.7, -0.3, 0.015, 1.1])
     local = np.random.default_rng(7).normal(scale=0.01, size=(2, 3))
-    mine = np.asarray(hand_lib.point_jacobian_dq(hand, jnp.asarray(q), jnp.asarray(local)))
-    ad = jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, jnp.asarray(local))[0])(
+    mine = np.asarray(jax.jit(hand_lib.point_jacobian_dq)(hand, jnp.asarray(q), jnp.asarray(local)))
+    ad = jax.jit(jax.jacfwd(lambda x: hand_lib.point_jacobians(hand, x, jnp.asarray(local))[0]))(
         jnp.asarray(q))
     np.testing.assert_allclose(mine, np.asarray(ad), atol=1e-14, rtol=0)
     np.testing.assert_allclose(mine, c_jacobian_dq(hand, q, local), atol=1e-8, rtol=0)
