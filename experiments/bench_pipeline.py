@@ -344,7 +344,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
                 f"{k} {v:.4f} s" for k, v in breakdown.items()), flush=True)
             profile = cProfile.Profile()
             profile.enable()
-            whole(_pad(jnp.asarray(q), 0, chunk, size)[0]).status
+            whole(first).status
             profile.disable()
             text = io.StringIO()
             pstats.Stats(profile, stream=text).sort_stats("tottime").print_stats(14)

@@ -72,10 +72,8 @@ def hand_to_object(hand_pose: Pose, object_pose: Pose):
 def finger_chain(hand: hand_lib.Hand, fingers: tuple) -> np.ndarray:
     """`Contacts.chain` (nc, K) of fingertips `fingers`: each finger's chain
     joints (static, from the hand), padded to the hand's longest chain K."""
-    support = np.zeros((len(fingers), hand.num_joints), bool)
-    for row, f in enumerate(fingers):
-        support[row, list(hand.finger_chains[f])] = True
-    return chain_indices(support, max(len(c) for c in hand.finger_chains))
+    return chain_indices(hand.chain_mask[list(fingers)],
+                         max(len(c) for c in hand.finger_chains))
 
 
 @functools.partial(jax.jit, static_argnames=("fingers", "model"))

@@ -95,6 +95,15 @@ class Hand:
         return len(self.joint_names)
 
     @property
+    def chain_mask(self) -> np.ndarray:
+        """(nf, nq) bool: finger_joints from the static finger_chains, so that it
+        is concrete also where the hand is traced (shapes, masks of (26))."""
+        mask = np.zeros((len(self.finger_chains), self.num_joints), bool)
+        for f, joints in enumerate(self.finger_chains):
+            mask[f, list(joints)] = True
+        return mask
+
+    @property
     def num_fingers(self) -> int:
         return len(self.finger_names)
 
@@ -392,9 +401,7 @@ def point_jacobian_dq(hand: Hand, q, local_points):
     moves_k = jnp.cross(axis[None, :, None, :], columns[:, None, :, :])
     weight_turns = before * hinge[None, :]
     weight_moves = ~before * hinge[:, None]
-    chain = np.zeros((len(hand.finger_chains), nq), bool)  # static, from the model
-    for f, joints in enumerate(hand.finger_chains):
-        chain[f, list(joints)] = True
+    chain = hand.chain_mask
     pair = (chain[:, :, None] & chain[:, None, :]).astype(float)  # (nf, nq, nq)
     d = (turns_k * weight_turns[None, :, :, None]
          + moves_k * weight_moves[None, :, :, None]) * pair[..., None]

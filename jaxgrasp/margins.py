@@ -78,9 +78,10 @@ def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, chain, p_max_object,
     keep = on_chain.astype(jacobian.dtype)
     position_rows = jnp.take_along_axis(jacobian[:, :3, :], index[:, None, :], axis=2)
     position_rows = position_rows * keep[:, None, :]  # (nc, 3, K); padding columns 0
+    # (nc, 3, K, K). Padding needs no mask here: its l meet the zero rows of J_c+,
+    # its k are dropped by `keep` below.
     dq = jnp.take_along_axis(jacobian_dq, index[:, None, :, None], axis=2)
     dq = jnp.take_along_axis(dq, index[:, None, None, :], axis=3)
-    dq = dq * keep[:, None, :, None] * keep[:, None, None, :]  # (nc, 3, K, K)
     pinv = jax.vmap(dense.pseudo_inverse)(position_rows)  # (nc, K, 3), one-sided Jacobi
     # d[J_c^T]_k / dq is (3, K): [a, l] = dJ_c[a, k] / dq_l.
     products = jnp.einsum("cakl,clb->ckab", dq, pinv)
