@@ -69,6 +69,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from bench_lp import mpax_solver  # noqa: E402
 
+STARTED = time.perf_counter()  # the rows record their wall time since the start (device-call budgets)
+
 # case: (contact model, fingers, object). Four fingertips of the stand-in do not reach
 # the Table II cylinder together; the four-contact case uses a wider one.
 TABLE2_OBJECT = "cylinder:r=0.038,h=0.025"
@@ -361,6 +363,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
                                  "statuses": {int(k): int(v) for k, v in zip(
                                      *np.unique(np.concatenate(statuses), return_counts=True))}}
         row["peak_memory_bytes"] = peak_memory(device)
+        row["wall_s_since_start"] = time.perf_counter() - STARTED
         rows.append(row)
         save()
         print(format_row(row), flush=True)
@@ -425,7 +428,7 @@ def _once(fn, part):
 
 def format_row(row) -> str:
     lines = [f"{row['case']} B={row['batch']} LP {row['lp_shape']} peak memory "
-             f"{row['peak_memory_bytes']}"]
+             f"{row['peak_memory_bytes']} ({row['wall_s_since_start']:.0f} s since the start)"]
     for stage, seconds in row["stages_s"].items():
         lines.append(f"  {stage:44s} {seconds:10.4f} s  {row['batch'] / max(seconds, 1e-12):14.0f} /s")
     for s in row["solvers"]:
