@@ -61,6 +61,7 @@ import numpy as np  # noqa: E402
 from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, program, table2  # noqa: E402
 from jaxgrasp import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
+from jaxgrasp.lp import ipm as ipm_lib  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
 from jaxgrasp.types import Status  # noqa: E402
@@ -86,12 +87,20 @@ KNOWN_CARDS = {
 }
 
 
+class _IPMUnstagedPolish(IPM):
+    """The IPM as it polished before the staged polish: every ratio on every lane."""
+
+    def _finish_staged(self, lane):
+        return ipm_lib._finish_batch(self, lane, self.polish_ratios)
+
+
 # The batched solvers raced (labels for --solvers).
 SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", IPM()),
            ("ipm f64 rounds of 8", IPM(round_iters=8)),
            ("ipm f64 rounds of 24", IPM(round_iters=24)),
            ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32")),
-           ("ipm f64 without polish", IPM(polish=False))]
+           ("ipm f64 without polish", IPM(polish=False)),
+           ("ipm f64 polish unstaged (before)", _IPMUnstagedPolish())]
 
 
 def card_peaks(device) -> dict | None:

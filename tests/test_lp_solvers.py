@@ -199,3 +199,28 @@ def test_ipm_lane_compaction_gives_the_uncompacted_answers(monkeypatch):
     np.testing.assert_array_equal(compacted.iterations, whole.iterations)
     np.testing.assert_allclose(compacted.x, whole.x, rtol=1e-12, atol=1e-14)
     assert int(np.min(whole.iterations)) > 2
+
+
+def test_ipm_staged_polish_equals_every_ratio_on_every_lane(monkeypatch):
+    """`IPM.solve` polishes the batch with the first ratio and only the lanes it
+    leaves with the rest: lane by lane the answer of `solve_lane`, which tries
+    every ratio in order. A first ratio of 1e30 takes almost no row as active,
+    so its polish fails and the second stage must do the work."""
+    from jaxgrasp.lp import ipm as ipm_module
+    gathered = []
+    take = ipm_module.lanes.take
+    monkeypatch.setattr(ipm_module.lanes, "take",
+                        lambda tree, idx: gathered.append(len(idx)) or take(tree, idx))
+    lp = random_lp(15, batch=12)
+    for ratios in ((1e30, 1.0, 1e2), (1.0, 1e2)):
+        gathered.clear()
+        solver = IPM(polish_ratios=ratios)
+        staged = solver.solve(lp)
+        lanewise = jax.vmap(solver.solve_lane)(lp)
+        assert np.all(np.asarray(staged.polished)), ratios
+        np.testing.assert_array_equal(staged.status, lanewise.status)
+        np.testing.assert_array_equal(staged.polished, lanewise.polished)
+        np.testing.assert_allclose(staged.x, lanewise.x, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(staged.objective, HiGHS().solve(lp).objective, rtol=1e-9)
+        # 1e30: every lane goes on to the second stage; 1.0: none needs it.
+        assert gathered == ([16] if ratios[0] == 1e30 else []), ratios

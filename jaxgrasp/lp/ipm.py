@@ -31,7 +31,7 @@ import numpy as np
 from ..types import LP, Array, pytree_dataclass
 from .. import dense, lanes
 from .pdhg import prepare
-from .polish import polish
+from .polish import RATIOS, polish
 from .solution import LPSolution, LPStatus
 
 
@@ -69,7 +69,9 @@ class IPM:
     which the unfinished lanes are compacted and continue (`solve`); step_fraction: fraction to the boundary;
     ruiz_iters: equilibration passes before solving; mu_floor: stop (and
     polish) once the mean complementarity s.y/m falls below it (relative); regularization: relative diagonal added to the normal matrix;
-    polish: finish with the active-set polish; dtype: "float64"/"float32";
+    polish: finish with the active-set polish; polish_ratios: its active-set
+    thresholds, tried in order (`polish.polish`; `solve` tries the first on the
+    batch and the rest on the lanes it leaves); dtype: "float64"/"float32";
     fused: the n x n algebra unrolled into elementwise arithmetic (`dense`; the
     polish's eigendecomposition too, for n <= `dense.JACOBI_MAX`), else batched
     library calls (cholesky, cho_solve, dot, eigh): the same method, kept for
@@ -86,6 +88,7 @@ class IPM:
     regularization: float = 1e-13
     polish: bool = True
     polish_tol: float | None = None
+    polish_ratios: tuple[float, ...] = RATIOS
     dtype: str | None = None
     eps_infeasible: float = 1e-8
     fused: bool = True
@@ -220,15 +223,17 @@ class IPM:
         st = jax.lax.while_loop(lambda st: (~st.done) & (st.iterations < cap), body, lane.state)
         return lane.replace(state=st)
 
-    def finish_lane(self, lane: "IPMLane") -> LPSolution:
-        """Unscale, polish and report one lane."""
+    def finish_lane(self, lane: "IPMLane", ratios=None) -> LPSolution:
+        """Unscale, polish and report one lane; ratios: the polish's active-set
+        thresholds, tried in order (default polish_ratios)."""
+        ratios = self.polish_ratios if ratios is None else ratios
         st, lp = lane.state, lane.lp
         m = lp.b.shape[-1]
         x, y = st.x * lane.col_scale, st.y[:m] * lane.row_scale
         status, polished = st.status, jnp.zeros((), bool)
         if self.polish:
             xp, yp, ok = polish(lp, x, y, lane.lower, lane.upper,
-                                self.tolerances(lp.A.dtype)[3], fused=self.fused)
+                                self.tolerances(lp.A.dtype)[3], ratios, fused=self.fused)
             ok = ok & ((status == int(LPStatus.OPTIMAL)) | (status == int(LPStatus.NOT_CONVERGED)))
             x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
             status, polished = jnp.where(ok, int(LPStatus.OPTIMAL), status), ok
@@ -291,10 +296,35 @@ class IPM:
             padded = np.resize(picked, size)
             sub = _iterate_batch(self, lanes.take(lane, padded), jnp.asarray(cap, jnp.int32))
             lane = lane.replace(state=lanes.put(lane.state, sub.state, picked))
-        out = _finish_batch(self, lane)
+        out = self._finish_staged(lane)
         if single:
             out = jax.tree_util.tree_map(lambda a: a[0], out)
         return out
+
+
+    def _finish_staged(self, lane: "IPMLane") -> LPSolution:
+        """`finish_lane` over the batch, the polish staged: the first ratio on
+        every lane, the others only on the lanes it did not finish.
+
+        The polish keeps the first ratio whose point is accepted, and on grasp
+        LPs the first is accepted on nearly every lane (FPC, 4096 benchmark
+        LPs: every polished lane), so the batch pays one polish attempt instead
+        of len(polish_ratios); the few lanes left (still optimal or unconverged, and
+        unpolished) are compacted and polished with the remaining ratios. The
+        result equals `finish_lane` with every ratio, lane by lane.
+        """
+        first, rest = self.polish_ratios[:1], self.polish_ratios[1:]
+        out = _finish_batch(self, lane, first)
+        if not self.polish or not rest:
+            return out
+        status = np.asarray(out.status)
+        retry = (~np.asarray(out.polished) & np.asarray(lane.finite) & np.asarray(lane.active)
+                 & np.isin(status, (int(LPStatus.OPTIMAL), int(LPStatus.NOT_CONVERGED))))
+        if not retry.any():
+            return out
+        picked, padded = lanes.pick(retry)
+        sub = _finish_batch(self, lanes.take(lane, padded), rest)
+        return lanes.put(out, sub, picked)
 
 
 @pytree_dataclass
@@ -324,6 +354,6 @@ def _iterate_batch(cfg: IPM, lane, cap):
     return jax.vmap(cfg.iterate_lane, in_axes=(0, None))(lane, cap)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _finish_batch(cfg: IPM, lane):
-    return jax.vmap(cfg.finish_lane)(lane)
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _finish_batch(cfg: IPM, lane, ratios):
+    return jax.vmap(lambda one: cfg.finish_lane(one, ratios))(lane)
