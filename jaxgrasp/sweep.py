@@ -4,8 +4,11 @@ A run is a config (a JSON-ready dict: what determines the results) and a list
 of work items cut into chunks of `chunk_size`. `run(config, items, work, out_dir,
 chunk_size)`:
 
-  * writes out_dir/manifest.json with the config, its SHA-256 and the chunk
-    layout, and refuses an out_dir whose manifest holds another config;
+  * writes out_dir/manifest.json with the config, its SHA-256, the chunk
+    layout and the code's fingerprint (`code_fingerprint`: the jaxgrasp
+    version and its source files), and refuses an out_dir whose manifest holds
+    another config or chunks computed by other code (a resumed run never mixes
+    rows of two versions);
   * for each chunk not done yet, calls work(chunk_items) -> one JSON row per
     item, writes out_dir/chunks/NNNNN.jsonl atomically (temporary file, fsync,
     os.replace), then its record chunks/NNNNN.done.json (rows, seconds, SHA-256
@@ -45,6 +48,19 @@ class SweepError(ValueError):
 def config_hash(config: dict) -> str:
     """SHA-256 of the config's canonical JSON (sorted keys)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+
+
+def code_fingerprint(package_dir: Path | None = None) -> str:
+    """SHA-256 of the jaxgrasp version and of every source file of the package
+    (relative path and bytes, sorted by path): what, beside the config, decides
+    a sweep's rows. package_dir: default the installed package."""
+    from . import __version__
+    package_dir = Path(__file__).resolve().parent if package_dir is None else Path(package_dir)
+    digest = hashlib.sha256(f"jaxgrasp {__version__}\n".encode())
+    for path in sorted(package_dir.rglob("*.py")):
+        digest.update(f"{path.relative_to(package_dir).as_posix()}\n".encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -100,18 +116,23 @@ def _done(out_dir: Path, index: int) -> dict | None:
 
 def _open_manifest(out_dir: Path, config: dict, layout: dict) -> dict:
     path = out_dir / "manifest.json"
-    digest = config_hash(config)
+    digest, code = config_hash(config), code_fingerprint()
     if path.exists():
         manifest = json.loads(path.read_text())
         if manifest.get("config_hash") != digest:
             raise SweepError(
                 f"{out_dir}: holds a run of another config (hash {manifest.get('config_hash', '?')[:12]}, "
                 f"this one {digest[:12]}); use a new output folder, or --restart to discard it")
+        if manifest.get("code") != code:
+            raise SweepError(
+                f"{out_dir}: holds chunks computed by another jaxgrasp (code fingerprint "
+                f"{(manifest.get('code') or 'not recorded')[:12]}, this one {code[:12]}); use a new "
+                "output folder, or --restart to discard them")
         if {k: manifest.get(k) for k in layout} != layout:
             raise SweepError(f"{out_dir}: holds a run cut into other chunks "
                              f"({ {k: manifest.get(k) for k in layout} }); use a new output folder")
         return manifest
-    manifest = {"config": config, "config_hash": digest, **layout, "done": {}}
+    manifest = {"config": config, "config_hash": digest, "code": code, **layout, "done": {}}
     atomic_write(path, json.dumps(manifest, indent=1) + "\n")
     return manifest
 

@@ -54,6 +54,38 @@ def test_changed_config_is_refused(tmp_path):
         sweep.run({"a": 2}, [1, 2], lambda c: [{"x": x} for x in c], tmp_path, chunk_size=1)
 
 
+def test_chunks_of_other_code_are_refused(tmp_path, monkeypatch):
+    """A resumed run never mixes rows computed by two versions of jaxgrasp."""
+    def work(chunk):
+        return [{"x": x} for x in chunk]
+
+    sweep.run({"a": 1}, [1, 2], work, tmp_path, chunk_size=1)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["code"] == sweep.code_fingerprint()
+    monkeypatch.setattr(sweep, "code_fingerprint", lambda: "f" * 64)
+    with pytest.raises(sweep.SweepError, match="another jaxgrasp .*ffffffffffff"):
+        sweep.run({"a": 1}, [1, 2], work, tmp_path, chunk_size=1)
+    sweep.discard(tmp_path)
+    assert sweep.run({"a": 1}, [1, 2], work, tmp_path, chunk_size=1).rows == [{"x": 1}, {"x": 2}]
+    # A manifest from before the fingerprint was recorded.
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    del manifest["code"]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(sweep.SweepError, match="not recorded"):
+        sweep.run({"a": 1}, [1, 2], work, tmp_path, chunk_size=1)
+
+
+def test_code_fingerprint_follows_the_source(tmp_path):
+    import shutil
+    import jaxgrasp
+
+    copy = tmp_path / "jaxgrasp"
+    shutil.copytree(os.path.dirname(jaxgrasp.__file__), copy)
+    assert sweep.code_fingerprint(copy) == sweep.code_fingerprint()
+    (copy / "sweep.py").write_text((copy / "sweep.py").read_text() + "\n")
+    assert sweep.code_fingerprint(copy) != sweep.code_fingerprint()
+
+
 def test_interrupted_fig6_command_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch,
                                                                       capsys):
     from jaxgrasp import fig6
