@@ -94,13 +94,23 @@ class _IPMUnstagedPolish(IPM):
         return ipm_lib._finish_batch(self, lane, self.polish_ratios)
 
 
+class _IPMBoundRows(IPM):
+    """The IPM as it solved free LPs before: with 2 n bound rows 0 <= 1 appended."""
+
+    def solve(self, lp, mask=None, x0=None, y0=None, lower=None, upper=None):
+        if lower is None and upper is None:
+            lower, upper = -np.inf * np.ones(np.shape(lp.c)), np.inf * np.ones(np.shape(lp.c))
+        return super().solve(lp, mask, x0, y0, lower, upper)
+
+
 # The batched solvers raced (labels for --solvers).
 SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64", IPM()),
            ("ipm f64 rounds of 8", IPM(round_iters=8)),
            ("ipm f64 rounds of 24", IPM(round_iters=24)),
            ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32")),
            ("ipm f64 without polish", IPM(polish=False)),
-           ("ipm f64 polish unstaged (before)", _IPMUnstagedPolish())]
+           ("ipm f64 polish unstaged (before)", _IPMUnstagedPolish()),
+           ("ipm f64 with bound rows (before)", _IPMBoundRows())]
 
 
 def card_peaks(device) -> dict | None:

@@ -224,3 +224,33 @@ def test_ipm_staged_polish_equals_every_ratio_on_every_lane(monkeypatch):
         np.testing.assert_allclose(staged.objective, HiGHS().solve(lp).objective, rtol=1e-9)
         # 1e30: every lane goes on to the second stage; 1.0: none needs it.
         assert gathered == ([16] if ratios[0] == 1e30 else []), ratios
+
+
+def test_ipm_free_lp_carries_no_bound_rows_and_matches_infinite_bounds():
+    """Without bounds (x free, as in (29)) the IPM adds no rows to A; given
+    infinite bounds it adds 2 n rows 0 <= 1. Both reach HiGHS's optimum, and
+    the polish of a free LP equals the polish with infinite bounds."""
+    from jaxgrasp.lp.polish import polish
+    lp = random_lp(16, m=25, n=5, batch=8)
+    solver = IPM()
+    inf = np.full((8, 5), np.inf)
+    free_lane = jax.vmap(solver.start_lane)(lp)
+    bounded_lane = jax.vmap(solver.start_lane)(lp, -inf, inf)
+    assert free_lane.ext.A.shape == (8, 25, 5) and free_lane.lower is None
+    assert bounded_lane.ext.A.shape == (8, 35, 5)
+    ref = HiGHS().solve(lp)
+    free, bounded = solver.solve(lp), solver.solve(lp, lower=-inf, upper=inf)
+    for out in (free, bounded):
+        assert np.all(np.asarray(out.status) == LPStatus.OPTIMAL) and np.all(np.asarray(out.polished))
+        np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-9, atol=1e-9)
+    # The polish alone, from the same approximate point (HiGHS's, perturbed).
+    rng = np.random.default_rng(3)
+    x = np.asarray(ref.x) + 1e-9 * rng.normal(size=(8, 5))
+    y = np.maximum(np.asarray(ref.y) + 1e-9 * rng.normal(size=(8, 25)), 0.0)
+    tol = solver.tolerances(jnp.float64)[3]
+    x_free, y_free, ok_free = jax.vmap(lambda *a: polish(*a, None, None, tol))(lp, x, y)
+    x_inf, y_inf, ok_inf = jax.vmap(lambda *a: polish(*a, tol))(lp, x, y, -inf, inf)
+    assert np.all(np.asarray(ok_free)) and np.all(np.asarray(ok_inf))
+    np.testing.assert_allclose(x_free, x_inf, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(y_free, y_inf, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(x_free, ref.x, rtol=1e-9, atol=1e-9)

@@ -1,6 +1,7 @@
 """Batched dense primal-dual interior-point method (Mehrotra predictor-corrector).
 
-For min c.x s.t. A x <= b (bounds l <= x <= u become rows), with slacks
+For min c.x s.t. A x <= b (bounds l <= x <= u, where given, become rows; a
+free LP such as (29) gets none), with slacks
 s = b - A x >= 0 and multipliers y >= 0. Each iteration solves the n x n
 normal equations A^T (Y/S) A dx = rhs by Cholesky: for grasp LPs n is small
 (4 to 20) while m is tens to thousands, so an iteration costs about m n^2
@@ -193,16 +194,24 @@ class IPM:
     def start_lane(self, lp: LP, lower=None, upper=None, active=True) -> "IPMLane":
         """Scale one LP, add its bounds as rows and evaluate the starting point.
 
-        An inactive lane (active False) and a lane whose LP has non-finite
-        entries start done, so that they never iterate.
+        lower, upper: bounds on x, or both None: x free (the grasp LP (29)),
+        and the LP gets no bound rows (else 2 n rows, 0 <= 1 for an infinite
+        bound, that every iteration would carry); the lane's lower and upper
+        stay None. An inactive lane (active False) and a lane whose LP has
+        non-finite entries start done, so that they never iterate.
         """
         n = lp.c.shape[-1]
         dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
         lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
+        bounded = lower is not None or upper is not None  # static
         lower = jnp.full(n, -jnp.inf, dtype) if lower is None else jnp.asarray(lower, dtype)
         upper = jnp.full(n, jnp.inf, dtype) if upper is None else jnp.asarray(upper, dtype)
         scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
-        ext = with_bound_rows(LP(c=scaled.c, A=scaled.A, b=scaled.b), scaled.lower, scaled.upper)
+        ext = LP(c=scaled.c, A=scaled.A, b=scaled.b)
+        if bounded:
+            ext = with_bound_rows(ext, scaled.lower, scaled.upper)
+        else:
+            lower = upper = None
         a_max = jnp.max(jnp.abs(ext.A))
         finite = jnp.all(jnp.isfinite(ext.A)) & jnp.all(jnp.isfinite(ext.b)) & jnp.all(
             jnp.isfinite(ext.c))
@@ -274,10 +283,11 @@ class IPM:
         if single:
             lp = jax.tree_util.tree_map(lambda a: a[None], lp)
         batch, n = lp.c.shape
-        lower = jnp.broadcast_to(jnp.asarray(-np.inf if lower is None else lower, lp.A.dtype),
-                                 (batch, n))
-        upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
-                                 (batch, n))
+        if lower is not None or upper is not None:  # else x is free: no bound rows
+            lower = jnp.broadcast_to(jnp.asarray(-np.inf if lower is None else lower, lp.A.dtype),
+                                     (batch, n))
+            upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
+                                     (batch, n))
         mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
         lane = _start_batch(self, lp, lower, upper, jnp.asarray(mask))
         cap = min(self.round_iters, self.max_iters)
@@ -333,8 +343,8 @@ class IPMLane:
     and the iterate (a batch of them has a leading axis on every leaf)."""
 
     lp: LP
-    lower: Array
-    upper: Array
+    lower: Array | None  # None: x free (no bound rows in ext)
+    upper: Array | None
     row_scale: Array
     col_scale: Array
     ext: LP

@@ -1,6 +1,7 @@
 """Active-set polish of an approximate LP solution (one lane, jit/vmap-able).
 
-For min c.x s.t. A x <= b, l <= x <= u, the bounds are treated as extra rows.
+For min c.x s.t. A x <= b, l <= x <= u, the bounds are treated as extra rows
+(none when lower and upper are None: x free, as in the grasp LP (29)).
 A row is taken as active when its (row-normalised) dual exceeds a multiple
 of its (row-normalised) slack (several multiples are tried). x is projected onto the active rows' equalities
 (least-norm correction, which is the vertex when they determine x), and y is
@@ -37,6 +38,7 @@ RATIOS = (1.0, 1e2, 1e4, 1e6)
 
 def polish(lp, x, y, lower, upper, tol, ratios=RATIOS, fused=True):
     """(x, y, accepted) from an approximate primal-dual point (unscaled LP);
+    lower, upper: bounds on x, or both None (free: no bound rows);
     fused: Jacobi's eigendecomposition (`_gram_pinv`)."""
     best = None
     for ratio in ratios:
@@ -54,14 +56,21 @@ def polish_once(lp, x, y, lower, upper, tol, ratio, fused=True):
     A, b, c = lp.A, lp.b, lp.c
     m, n = A.shape
     dtype = A.dtype
-    eye = jnp.eye(n, dtype=dtype)
-    has_lower, has_upper = jnp.isfinite(lower), jnp.isfinite(upper)
-    A_ext = jnp.concatenate([A, -eye, eye])
-    b_ext = jnp.concatenate([b, jnp.where(has_lower, -lower, 0.0), jnp.where(has_upper, upper, 0.0)])
-    enabled = jnp.concatenate([jnp.ones(m, bool), has_lower, has_upper])
-    lam = c + A.T @ y
-    y_ext = jnp.concatenate([y, jnp.where(has_lower, jnp.maximum(lam, 0.0), 0.0),
-                             jnp.where(has_upper, jnp.maximum(-lam, 0.0), 0.0)])
+    bounded = lower is not None or upper is not None  # static: else x is free
+    if bounded:
+        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else lower
+        upper = jnp.full(n, jnp.inf, dtype) if upper is None else upper
+        eye = jnp.eye(n, dtype=dtype)
+        has_lower, has_upper = jnp.isfinite(lower), jnp.isfinite(upper)
+        A_ext = jnp.concatenate([A, -eye, eye])
+        b_ext = jnp.concatenate([b, jnp.where(has_lower, -lower, 0.0),
+                                 jnp.where(has_upper, upper, 0.0)])
+        enabled = jnp.concatenate([jnp.ones(m, bool), has_lower, has_upper])
+        lam = c + A.T @ y
+        y_ext = jnp.concatenate([y, jnp.where(has_lower, jnp.maximum(lam, 0.0), 0.0),
+                                 jnp.where(has_upper, jnp.maximum(-lam, 0.0), 0.0)])
+    else:
+        A_ext, b_ext, enabled, y_ext = A, b, jnp.ones(m, bool), y
     row_norm = jnp.linalg.norm(A_ext, axis=1)
     safe_norm = jnp.where(row_norm > 0, row_norm, 1.0)
     slack = (b_ext - A_ext @ x) / safe_norm
@@ -78,14 +87,17 @@ def polish_once(lp, x, y, lower, upper, tol, ratio, fused=True):
 
     scale_b = 1.0 + jnp.max(jnp.abs(b))
     scale_c = 1.0 + jnp.max(jnp.abs(c))
-    primal_ok = (jnp.max(A @ x_p - b) <= tol * scale_b) & jnp.all(
-        jnp.where(has_lower, x_p >= lower - tol * (1 + jnp.abs(lower)), True)) & jnp.all(
-        jnp.where(has_upper, x_p <= upper + tol * (1 + jnp.abs(upper)), True))
+    primal_ok = jnp.max(A @ x_p - b) <= tol * scale_b
+    if bounded:
+        primal_ok = primal_ok & jnp.all(
+            jnp.where(has_lower, x_p >= lower - tol * (1 + jnp.abs(lower)), True)) & jnp.all(
+            jnp.where(has_upper, x_p <= upper + tol * (1 + jnp.abs(upper)), True))
     dual_ok = (jnp.min(y_p) >= -tol * (1.0 + jnp.max(jnp.abs(y_p))))
     y_p = jnp.maximum(y_p, 0.0)
     stationary = jnp.max(jnp.abs(c + A_ext.T @ y_p)) <= tol * scale_c
     pobj = c @ x_p
     gap_ok = jnp.abs(pobj + jnp.where(enabled, b_ext, 0.0) @ y_p) <= tol * (1.0 + jnp.abs(pobj))
     ok = primal_ok & dual_ok & stationary & gap_ok & jnp.all(jnp.isfinite(x_p))
-    x_p = jnp.clip(x_p, lower, upper)
+    if bounded:
+        x_p = jnp.clip(x_p, lower, upper)
     return x_p, y_p[:m], ok
