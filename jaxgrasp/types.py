@@ -13,6 +13,7 @@ import enum
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 Array = Any
@@ -200,3 +201,22 @@ class LP:
     c: Array
     A: Array
     b: Array
+
+
+def is_free(lower, upper) -> bool:
+    """Whether x has no bounds: lower and upper both None.
+
+    Known when a program is traced, so a solver gives a free LP (the grasp
+    LP (29): x = [gamma; rho]) no bound rows at all.
+    """
+    return lower is None and upper is None
+
+
+def filled_bounds(lower, upper, shape, dtype):
+    """(lower, upper) as arrays of `shape` and `dtype`; a missing (None) bound
+    is -inf (lower) or +inf (upper), a given one is broadcast."""
+    def fill(bound, missing):
+        if bound is None:
+            return jnp.full(shape, missing, dtype)
+        return jnp.broadcast_to(jnp.asarray(bound, dtype), shape)
+    return fill(lower, -jnp.inf), fill(upper, jnp.inf)

@@ -254,3 +254,31 @@ def test_ipm_free_lp_carries_no_bound_rows_and_matches_infinite_bounds():
     np.testing.assert_allclose(x_free, x_inf, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(y_free, y_inf, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(x_free, ref.x, rtol=1e-9, atol=1e-9)
+
+
+def test_pdhg_polishes_a_free_lp_without_bound_rows(monkeypatch):
+    """The PDHG fills missing bounds with -inf / +inf for its own steps, but a
+    free LP's polish (in the loop, at the end) gets no bounds, so no bound
+    rows; given bounds reach it. Either way the answer is HiGHS's."""
+    from jaxgrasp.lp import pdhg, polish as polish_module
+    seen = []
+
+    def spy(lp, x, y, lower, upper, tol, *args, **kwargs):
+        seen.append(lower is None and upper is None)
+        return polish_module.polish(lp, x, y, lower, upper, tol, *args, **kwargs)
+
+    monkeypatch.setattr(pdhg, "polish", spy)
+    jax.clear_caches()  # so that the solver's jitted batch functions are traced anew
+    lp = random_lp(17, m=25, n=5, batch=8)
+    ref = HiGHS().solve(lp)
+    inf = np.full((8, 5), np.inf)
+    solver = PDHG(crossover=False, polish_every=2)
+    free = solver.solve(lp)
+    assert seen and all(seen)  # traced calls: in the loop and at the end
+    seen.clear()
+    bounded = solver.solve(lp, lower=-inf, upper=inf)
+    assert seen and not any(seen)
+    for out in (free, bounded):
+        assert np.all(np.asarray(out.status) == LPStatus.OPTIMAL) and np.all(np.asarray(out.polished))
+        np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(free.x, bounded.x, rtol=1e-7, atol=1e-8)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..types import LP, Array, pytree_dataclass
+from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
 from .. import dense, lanes
 from .pdhg import prepare
 from .polish import RATIOS, polish
@@ -203,9 +203,8 @@ class IPM:
         n = lp.c.shape[-1]
         dtype = jnp.dtype(self.dtype) if self.dtype else jnp.result_type(lp.A)
         lp = LP(c=jnp.asarray(lp.c, dtype), A=jnp.asarray(lp.A, dtype), b=jnp.asarray(lp.b, dtype))
-        bounded = lower is not None or upper is not None  # static
-        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else jnp.asarray(lower, dtype)
-        upper = jnp.full(n, jnp.inf, dtype) if upper is None else jnp.asarray(upper, dtype)
+        bounded = not is_free(lower, upper)  # static
+        lower, upper = filled_bounds(lower, upper, (n,), dtype)
         scaled = prepare(lp, lower, upper, ruiz_iters=self.ruiz_iters, power_iters=0)
         ext = LP(c=scaled.c, A=scaled.A, b=scaled.b)
         if bounded:
@@ -283,11 +282,8 @@ class IPM:
         if single:
             lp = jax.tree_util.tree_map(lambda a: a[None], lp)
         batch, n = lp.c.shape
-        if lower is not None or upper is not None:  # else x is free: no bound rows
-            lower = jnp.broadcast_to(jnp.asarray(-np.inf if lower is None else lower, lp.A.dtype),
-                                     (batch, n))
-            upper = jnp.broadcast_to(jnp.asarray(np.inf if upper is None else upper, lp.A.dtype),
-                                     (batch, n))
+        if not is_free(lower, upper):  # a free x gets no bound rows
+            lower, upper = filled_bounds(lower, upper, (batch, n), lp.A.dtype)
         mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
         lane = _start_batch(self, lp, lower, upper, jnp.asarray(mask))
         cap = min(self.round_iters, self.max_iters)

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import devices, lanes
-from ..types import LP, Array, pytree_dataclass
+from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
 from .polish import polish
 from .solution import LPSolution, LPStatus
 
@@ -223,7 +223,7 @@ class PDHG:
         return st.replace(x=x, y=y, inner=k.astype(jnp.int32),
                           iterations=st.iterations + count)
 
-    def _evaluate(self, lp: LP, s: Scaled, st: State, lower, upper) -> State:
+    def _evaluate(self, lp: LP, s: Scaled, st: State, lower, upper, free=False) -> State:
         x1, y1 = _operator(s, st.x, st.y, st.omega)
         dx, dy = x1 - st.x, y1 - st.y
         residual = jnp.sqrt(st.omega * dx @ dx + dy @ dy / st.omega)
@@ -270,7 +270,8 @@ class PDHG:
             attempt = (window % self.polish_every == 1 % self.polish_every) & ~finished
 
             def try_polish(new):
-                xp, yp, ok = polish(lp, xu, yu, lower, upper, self._polish_tol(lp))
+                xp, yp, ok = polish(lp, xu, yu, *_polish_bounds(lower, upper, free),
+                                    self._polish_tol(lp))
                 return new.replace(
                     x_last=jnp.where(ok, xp, xu), y_last=jnp.where(ok, yp, yu),
                     status=jnp.where(ok, int(LPStatus.OPTIMAL), new.status),
@@ -304,28 +305,31 @@ class PDHG:
         return ((scale > 0) & (value < -self.eps_infeasible) & ok_bounds
                 & (jnp.max(lp.A @ d) <= self.eps_infeasible * a_norm))
 
-    def _window(self, lp, s, st, lower, upper):
+    def _window(self, lp, s, st, lower, upper, free=False):
         """check_every steps then an evaluation; a finished lane is left unchanged."""
-        new = self._evaluate(lp, s, self._halpern_steps(s, st, self.check_every), lower, upper)
+        new = self._evaluate(lp, s, self._halpern_steps(s, st, self.check_every), lower, upper,
+                             free)
         return jax.tree_util.tree_map(lambda old, nw: jnp.where(st.done, old, nw), st, new)
 
-    def _run(self, lp, s, st, lower, upper, budget):
+    def _run(self, lp, s, st, lower, upper, budget, free=False):
         """Windows until the lane finishes, hits max_iters or spends `budget` iterations."""
         start = st.iterations
 
         def cond(st):
             return (~st.done) & (st.iterations < self.max_iters) & (st.iterations - start < budget)
 
-        return jax.lax.while_loop(cond, lambda st: self._window(lp, s, st, lower, upper), st)
+        return jax.lax.while_loop(
+            cond, lambda st: self._window(lp, s, st, lower, upper, free), st)
 
-    def _finish(self, lp, st, lower, upper):
+    def _finish(self, lp, st, lower, upper, free=False):
         x, y = st.x_last, st.y_last
         optimal = st.status == int(LPStatus.OPTIMAL)
         if self.polish:
             # Polish also lanes that ran out of iterations: an exact vertex is
             # accepted only if it passes the optimality checks.
             try_it = (optimal | (st.status == int(LPStatus.NOT_CONVERGED))) & ~st.polished
-            xp, yp, ok = polish(lp, x, y, lower, upper, self._polish_tol(lp))
+            xp, yp, ok = polish(lp, x, y, *_polish_bounds(lower, upper, free),
+                                self._polish_tol(lp))
             ok = ok & try_it
             x, y = jnp.where(ok, xp, x), jnp.where(ok, yp, y)
             status = jnp.where(ok, int(LPStatus.OPTIMAL), st.status)
@@ -336,10 +340,11 @@ class PDHG:
 
     def solve_lane(self, lp: LP, x0=None, y0=None, lower=None, upper=None):
         """Pure-JAX solve of one LP (jit/vmap-able, no compaction)."""
+        free = is_free(lower, upper)
         lp, lower, upper, x0, y0 = self._defaults(lp, lower, upper, x0, y0)
         s = prepare(lp, lower, upper, self.ruiz_iters, self.power_iters)
-        st = self._run(lp, s, self.init(lp, s, x0, y0), lower, upper, self.max_iters)
-        x, y, obj, status, polished = self._finish(lp, st, lower, upper)
+        st = self._run(lp, s, self.init(lp, s, x0, y0), lower, upper, self.max_iters, free)
+        x, y, obj, status, polished = self._finish(lp, st, lower, upper, free)
         return _solution(x, y, obj, status, st, polished)
 
     def _defaults(self, lp, lower, upper, x0, y0):
@@ -348,12 +353,12 @@ class PDHG:
         n, m = lp.c.shape[-1], lp.b.shape[-1]
         batch = lp.c.shape[:-1]
 
-        def fill(v, size, value):
-            return jnp.full(batch + (size,), value, dtype) if v is None else jnp.broadcast_to(
+        def start(v, size):
+            return jnp.zeros(batch + (size,), dtype) if v is None else jnp.broadcast_to(
                 jnp.asarray(v, dtype), batch + (size,))
 
-        return (lp, fill(lower, n, -jnp.inf), fill(upper, n, jnp.inf), fill(x0, n, 0.0),
-                fill(y0, m, 0.0))
+        return (lp, *filled_bounds(lower, upper, batch + (n,), dtype), start(x0, n),
+                start(y0, m))
 
     # ---- the batch ------------------------------------------------------
     def solve(self, lp: LP, mask=None, x0=None, y0=None, lower=None, upper=None) -> LPSolution:
@@ -368,6 +373,7 @@ class PDHG:
             lp = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], lp)
             x0, y0, lower, upper = (None if v is None else jnp.asarray(v)[None]
                                     for v in (x0, y0, lower, upper))
+        free = is_free(lower, upper)  # static: the polish adds no bound rows
         lp, lower, upper, x0, y0 = self._defaults(lp, lower, upper, x0, y0)
         n_in = lp.c.shape[0]
         mask = np.ones(n_in, bool) if mask is None else np.asarray(mask, bool).reshape(n_in)
@@ -388,12 +394,12 @@ class PDHG:
         while active.size:
             size = lanes.next_size(active.size, size, k)
             idx = np.resize(active, size)  # padding lanes repeat running ones
-            sub = _run_batch(self, *devices.shard(
+            sub = _run_batch(self, free, *devices.shard(
                 lanes.take((lp, scaled, state, lower, upper), idx), mesh))
             state = lanes.put(state, sub, active)
             running = (~np.asarray(state.done)) & (np.asarray(state.iterations) < self.max_iters)
             active = np.flatnonzero(running & mask)
-        x, y, obj, status, polished = _finish_batch(self, lp, state, lower, upper)
+        x, y, obj, status, polished = _finish_batch(self, free, lp, state, lower, upper)
         crossed = np.zeros(batch, bool)
         if self.crossover:
             crossed = mask & ~np.asarray(polished) & (
@@ -404,6 +410,10 @@ class PDHG:
             # condition numbers, and float32 is not enough for it.
             wide = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
             picked, padded = lanes.pick(crossed)
+            # The rescue keeps the bound rows (0 <= 1 where a bound is infinite)
+            # also for a free LP: on the LPs of the float32 PDHG, rounded to
+            # float32, the free form stalled on 2 of 200 soft-finger LPs of
+            # the accuracy test that this form solves (equal on float64 LPs).
             sub = IPM(dtype=jnp.dtype(wide).name).solve(
                 lanes.take(lp, padded), lower=lanes.take(lower, padded),
                 upper=lanes.take(upper, padded))
@@ -438,12 +448,19 @@ def _init_batch(cfg: PDHG, lp, scaled, x0, y0):
     return jax.vmap(cfg.init)(lp, scaled, x0, y0)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _run_batch(cfg: PDHG, lp, scaled, state, lower, upper):
-    return jax.vmap(lambda l, s, st, lo, up: cfg._run(l, s, st, lo, up, cfg.round_iters))(
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _run_batch(cfg: PDHG, free: bool, lp, scaled, state, lower, upper):
+    return jax.vmap(lambda l, s, st, lo, up: cfg._run(l, s, st, lo, up, cfg.round_iters, free))(
         lp, scaled, state, lower, upper)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _finish_batch(cfg: PDHG, lp, state, lower, upper):
-    return jax.vmap(cfg._finish)(lp, state, lower, upper)
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _finish_batch(cfg: PDHG, free: bool, lp, state, lower, upper):
+    return jax.vmap(lambda l, st, lo, up: cfg._finish(l, st, lo, up, free))(
+        lp, state, lower, upper)
+
+
+def _polish_bounds(lower, upper, free):
+    """The bounds the polish sees: none for a free LP (no bound rows), else the
+    filled ones (a bound of +-inf gets a disabled row)."""
+    return (None, None) if free else (lower, upper)

@@ -13,6 +13,7 @@ within `tol` relative; then it is an exact optimal solution with exact duals.
 import jax.numpy as jnp
 
 from .. import dense
+from ..types import filled_bounds, is_free
 
 
 def _gram_pinv(M, rcond, fused=True):
@@ -56,10 +57,9 @@ def polish_once(lp, x, y, lower, upper, tol, ratio, fused=True):
     A, b, c = lp.A, lp.b, lp.c
     m, n = A.shape
     dtype = A.dtype
-    bounded = lower is not None or upper is not None  # static: else x is free
+    bounded = not is_free(lower, upper)  # static: else no bound rows
     if bounded:
-        lower = jnp.full(n, -jnp.inf, dtype) if lower is None else lower
-        upper = jnp.full(n, jnp.inf, dtype) if upper is None else upper
+        lower, upper = filled_bounds(lower, upper, (n,), dtype)
         eye = jnp.eye(n, dtype=dtype)
         has_lower, has_upper = jnp.isfinite(lower), jnp.isfinite(upper)
         A_ext = jnp.concatenate([A, -eye, eye])
