@@ -64,7 +64,7 @@ from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp import ipm as ipm_lib  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
-from jaxgrasp.types import Status  # noqa: E402
+from jaxgrasp.types import Status, filled_bounds, is_free  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -98,8 +98,8 @@ class _IPMBoundRows(IPM):
     """The IPM as it solved free LPs before: with 2 n bound rows 0 <= 1 appended."""
 
     def solve(self, lp, mask=None, x0=None, y0=None, lower=None, upper=None):
-        if lower is None and upper is None:
-            lower, upper = -np.inf * np.ones(np.shape(lp.c)), np.inf * np.ones(np.shape(lp.c))
+        if is_free(lower, upper):
+            lower, upper = filled_bounds(None, None, np.shape(lp.c), lp.A.dtype)
         return super().solve(lp, mask, x0, y0, lower, upper)
 
 
