@@ -10,7 +10,8 @@ or 4 with the ring finger on a 55 mm cylinder, which all four reach), each
 copied and perturbed by N(0, --noise rad) per joint, so every lane has its own
 contacts, Jacobians and LP. Per case and batch size B, after
 compilation (each stage's time is the fastest of three calls after a warm-up
-call, each solver's the second of two, ended by jax.block_until_ready; for B
+call, each solver's the fastest of --solver-repeats timed passes after an
+untimed one, ended by jax.block_until_ready; for B
 above --chunk the work runs in chunks and the times add up):
 
   contacts   posture -> contact points, normals, curvature, Jacobians, dJ/dq (MJX);
@@ -309,7 +310,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
             candidates_solvers.append(("mpax r2HPDHG f64 eps 1e-6 (vmap)", None))
         for label, solver in candidates_solvers:
             fn = mpax_solver(1e-6) if solver is None else solver.solve
-            solution, seconds = _solve_chunked(fn, lp, chunk)
+            solution, seconds = _solve_chunked(fn, lp, chunk, args.solver_repeats)
             err, agree = accuracy(solution, reference, sample)
             iterations = np.asarray(solution.iterations)
             entry = {"solver": label, "time_per_lp_s": seconds / size, "lps_per_s": size / seconds,
@@ -420,18 +421,22 @@ def _pad(tree, start, chunk, size):
     return jax.tree_util.tree_map(take, tree), real
 
 
-def _solve_chunked(fn, lp, chunk):
+def _solve_chunked(fn, lp, chunk, repeats=1):
     """fn over the LPs in padded chunks: every chunk runs once untimed (the
-    compilations of its compaction buckets), then all are timed."""
+    compilations of its compaction buckets), then all are timed, `repeats`
+    times over; the fastest pass counts."""
     size = lp.c.shape[0]
     parts = [_pad(lp, start, chunk, size) for start in range(0, size, chunk)]
     for part, _ in parts:
         _once(fn, part)
-    outs, seconds = [], 0.0
-    for part, real in parts:
-        out, s = _once(fn, part)
-        outs.append((out, real))
-        seconds += s
+    seconds = np.inf
+    for _ in range(repeats):
+        outs, total = [], 0.0
+        for part, real in parts:
+            out, s = _once(fn, part)
+            outs.append((out, real))
+            total += s
+        seconds = min(seconds, total)
     merged = type("Merged", (), {})()
     for key in ("objective", "status", "iterations"):
         setattr(merged, key, np.concatenate([np.asarray(getattr(o, key))[:r] for o, r in outs]))
@@ -466,6 +471,8 @@ def main():
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
     parser.add_argument("--cases", nargs="+", default=["fpc3", "fpc4", "soft3"], choices=CASES)
     parser.add_argument("--chunk", type=int, default=262144)
+    parser.add_argument("--solver-repeats", type=int, default=1,
+                        help="timed passes per solver after the untimed one; the fastest counts")
     parser.add_argument("--highs-sample", type=int, default=256)
     parser.add_argument("--mpax-max", type=int, default=100000)
     parser.add_argument("--gradient-max", type=int, default=65536)
