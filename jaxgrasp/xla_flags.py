@@ -15,7 +15,7 @@ The flags (seen with jax/jaxlib 0.10.2 on x86-64 Linux):
   constant (the REWS vertices tiled over a batch, e.g. `contacts.grasp_problem`
   inside `jax.jit` for 64 or more grasps), returned wrong values: b of LP (29),
   b = -max_l alpha . w_ext,l of (7) collapsed over the vertices, came out 0
-  for every row, so every rho* was 0. Unjitted, or below 64 grasps, or with this
+  for every row, so every rho* was 0. Unjitted, or for 16 grasps, or with this
   flag, b is right (tests/test_xla_flags.py). An empty list turns every YNN
   fusion type off; XLA's own fused loops do the work instead.
 - `--xla_cpu_enable_concurrency_optimized_scheduler=false`: XLA:CPU's

@@ -12,7 +12,7 @@ import pytest
 from conftest import random_problem
 from jaxgrasp import program, xla_flags
 
-BATCH = 64  # the fusion went wrong from 64 grasps on (32 and fewer were right)
+BATCH = 64  # the fusion went wrong at 64 grasps and more (16 were right; 32 not tried)
 
 
 def _batch_with_constant_rews(seed=0):
