@@ -343,19 +343,22 @@ def run_case(name, hand, sizes, args, rows, save, device):
             def whole(qc):
                 return solve(problem_of(contacts_of(qc)), solver=solver)
 
-            seconds = 0.0
-            statuses = []
-            for start in range(0, size, chunk):
-                part, real = _pad(jnp.asarray(q), start, chunk, size)
-                if start == 0:
-                    whole(part)  # compile
-                t0 = time.perf_counter()
-                out = whole(part)
-                statuses.append(np.asarray(out.status)[:real])
-                seconds += time.perf_counter() - t0
+            # Two passes over the chunks, the second timed: each chunk has its own
+            # compaction buckets (sub-batch sizes), and a size not seen before is a
+            # compilation, so the first pass is timed apart ("with compilations").
+            parts = [_pad(jnp.asarray(q), start, chunk, size) for start in range(0, size, chunk)]
+            passes = []
+            for _ in range(2):
+                seconds, statuses = 0.0, []
+                for part, real in parts:
+                    t0 = time.perf_counter()
+                    out = whole(part)
+                    statuses.append(np.asarray(out.status)[:real])
+                    seconds += time.perf_counter() - t0
+                passes.append(seconds)
             # Where one chunk's time goes: each step waits for the device before
             # the next starts (so the sum exceeds the overlapped end-to-end time).
-            first = _pad(jnp.asarray(q), 0, chunk, size)[0]
+            first = parts[0][0]
             breakdown = {}
             t0 = time.perf_counter()
             problem_first = problem_of(jax.block_until_ready(contacts_of(first)))
@@ -380,6 +383,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
                   flush=True)
             row["end_to_end"] = {"solver": fastest["solver"], "seconds": seconds,
                                  "postures_per_s": size / seconds,
+                                 "seconds_first_pass_with_compilations": passes[0],
                                  "statuses": {int(k): int(v) for k, v in zip(
                                      *np.unique(np.concatenate(statuses), return_counts=True))}}
         row["peak_memory_bytes"] = peak_memory(device)
@@ -462,7 +466,8 @@ def format_row(row) -> str:
     if "end_to_end" in row:
         e = row["end_to_end"]
         lines.append(f"  end to end ({e['solver']}) {e['seconds']:.3f} s = "
-                     f"{e['postures_per_s']:.0f} postures/s")
+                     f"{e['postures_per_s']:.0f} postures/s (first pass, with compilations: "
+                     f"{e.get('seconds_first_pass_with_compilations', float('nan')):.3f} s)")
     return "\n".join(lines)
 
 
