@@ -85,6 +85,11 @@ def feasibility_lp(lp: LP) -> LP:
     return LP(c=c, A=A, b=b)
 
 
+# One compilation per sub-batch shape (op by op, each of its ~15 operations
+# would be one).
+_feasibility_lp = jax.jit(feasibility_lp)
+
+
 def feasibility_bounds(lp: LP):
     """(lower, upper) of the phase-1 LP: t >= 0, gamma free."""
     n = lp.c.shape[-1]
@@ -127,7 +132,7 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
         mask = np.arange(padded.size) < picked.size
     else:
         mask = lanes
-    phase1 = feasibility_lp(lp)
+    phase1 = _feasibility_lp(lp)
     lower, upper = feasibility_bounds(phase1)
     p1 = solver.solve(phase1, mask=mask, lower=lower, upper=upper)
     p1_status, p1_value = np.asarray(p1.status), np.asarray(p1.objective, dtype=float)
@@ -148,6 +153,15 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     out = np.full(lanes.shape, np.nan)
     out[picked] = p1_value[:picked.size]
     return out
+
+
+@jax.jit
+def _row_scale(b):
+    """max |b| per LP: the scale of the phase-1 violation tolerance."""
+    return jnp.max(jnp.abs(b), axis=-1)
+
+
+_finite = jax.jit(jnp.nan_to_num)
 
 
 @jax.jit
@@ -282,9 +296,9 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     if np.any(retry):
         violation = np.where(retry, phase_one(solver, program.lp, retry), violation)
     clock.step("phase 1")
-    scale = 1.0 + np.asarray(jnp.max(jnp.abs(program.lp.b), axis=-1))
+    scale = 1.0 + np.asarray(_row_scale(program.lp.b))
     # On the program's devices (a solver may have sharded its batch over several).
-    x = jnp.nan_to_num(jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding))
+    x = _finite(jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding))
     readout = (_read_batch if batched else _read_one)(problem, program, x)
     clock.step("readout", readout)
     status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
