@@ -347,15 +347,9 @@ def run_case(name, hand, sizes, args, rows, save, device):
             # compaction buckets (sub-batch sizes), and a size not seen before is a
             # compilation, so the first pass is timed apart ("with compilations").
             parts = [_pad(jnp.asarray(q), start, chunk, size) for start in range(0, size, chunk)]
-            passes = []
-            for _ in range(2):
-                seconds, statuses = 0.0, []
-                for part, real in parts:
-                    t0 = time.perf_counter()
-                    out = whole(part)
-                    statuses.append(np.asarray(out.status)[:real])
-                    seconds += time.perf_counter() - t0
-                passes.append(seconds)
+            passes, outs = _passes(whole, parts, 2, lambda out: np.asarray(out.status))
+            seconds = passes[1]
+            statuses = [np.asarray(out.status)[:real] for out, real in outs]
             # Where one chunk's time goes: each step waits for the device before
             # the next starts (so the sum exceeds the overlapped end-to-end time).
             first = parts[0][0]
@@ -425,33 +419,34 @@ def _pad(tree, start, chunk, size):
     return jax.tree_util.tree_map(take, tree), real
 
 
+def _passes(fn, parts, passes, ready):
+    """`passes` passes of fn over the padded chunks `parts` ((chunk, real)
+    pairs), each call ended by `ready(out)`: (seconds of each pass, the last
+    pass's (out, real) pairs)."""
+    seconds = []
+    for _ in range(passes):
+        outs, total = [], 0.0
+        for part, real in parts:
+            start = time.perf_counter()
+            out = fn(part)
+            ready(out)
+            total += time.perf_counter() - start
+            outs.append((out, real))
+        seconds.append(total)
+    return seconds, outs
+
+
 def _solve_chunked(fn, lp, chunk, repeats=1):
     """fn over the LPs in padded chunks: every chunk runs once untimed (the
     compilations of its compaction buckets), then all are timed, `repeats`
     times over; the fastest pass counts."""
     size = lp.c.shape[0]
     parts = [_pad(lp, start, chunk, size) for start in range(0, size, chunk)]
-    for part, _ in parts:
-        _once(fn, part)
-    seconds = np.inf
-    for _ in range(repeats):
-        outs, total = [], 0.0
-        for part, real in parts:
-            out, s = _once(fn, part)
-            outs.append((out, real))
-            total += s
-        seconds = min(seconds, total)
+    seconds, outs = _passes(fn, parts, 1 + repeats, lambda out: jax.block_until_ready(out.objective))
     merged = type("Merged", (), {})()
     for key in ("objective", "status", "iterations"):
         setattr(merged, key, np.concatenate([np.asarray(getattr(o, key))[:r] for o, r in outs]))
-    return merged, seconds
-
-
-def _once(fn, part):
-    start = time.perf_counter()
-    out = fn(part)
-    jax.block_until_ready(out.objective)
-    return out, time.perf_counter() - start
+    return merged, min(seconds[1:])
 
 
 def format_row(row) -> str:

@@ -60,8 +60,14 @@ def read_solution(problem: GraspProblem, program: GraspProgram, x) -> Readout:
     )
 
 
-_read_one = jax.jit(read_solution)
-_read_batch = jax.jit(jax.vmap(read_solution))
+def _read_finite(problem: GraspProblem, program: GraspProgram, x) -> Readout:
+    """`read_solution` of x with its NaNs (unsolved lanes) set to 0; the
+    unsolved grasps' fields are hidden again after the status is known."""
+    return read_solution(problem, program, jnp.nan_to_num(x))
+
+
+_read_one = jax.jit(_read_finite)
+_read_batch = jax.jit(jax.vmap(_read_finite))
 
 
 # A phase-1 violation above VIOLATION_TOL * (1 + max|b|) means friction-infeasible.
@@ -159,9 +165,6 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
 def _row_scale(b):
     """max |b| per LP: the scale of the phase-1 violation tolerance."""
     return jnp.max(jnp.abs(b), axis=-1)
-
-
-_finite = jax.jit(jnp.nan_to_num)
 
 
 @jax.jit
@@ -298,7 +301,7 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     clock.step("phase 1")
     scale = 1.0 + np.asarray(_row_scale(program.lp.b))
     # On the program's devices (a solver may have sharded its batch over several).
-    x = _finite(jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding))
+    x = jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding)
     readout = (_read_batch if batched else _read_one)(problem, program, x)
     clock.step("readout", readout)
     status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
