@@ -13,6 +13,14 @@ their results written back:
 A solver that runs in rounds shrinks its sub-batch with `next_size`. `take` and
 `put` are jitted on the bucket's shape, so that the number of running lanes
 (which changes every round) never causes a compilation.
+
+Sub-batches are at least `MIN_SUB_BATCH` lanes (or the whole batch, if it is
+smaller). Without that floor, every chunk of a large run met small sizes of
+its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
+size compiled the solver's graphs again: 20 compilations, about 5 s on a
+2-core CPU, in the second of four chunks of 1000 FPC postures, none with
+the floor (`experiments/bench_compaction.py`). A lane costs little on a GPU,
+and on that CPU the warm solve took the same time either way.
 """
 
 from __future__ import annotations
@@ -30,12 +38,26 @@ def bucket(n: int, multiple: int = 1) -> int:
     return devices.round_up(1 << max(0, int(np.ceil(np.log2(max(n, 1))))), multiple)
 
 
+MIN_SUB_BATCH = 64
+"""The fewest lanes a sub-batch has (fewer only when the whole batch is)."""
+
+
+def sub_batch_size(count: int, total: int, multiple: int = 1) -> int:
+    """The sub-batch size for `count` lanes of a batch of `total`: their
+    bucket, and at least the bucket of min(MIN_SUB_BATCH, total)."""
+    return max(bucket(count, multiple), bucket(min(MIN_SUB_BATCH, total), multiple))
+
+
 def next_size(running: int, size: int, multiple: int = 1) -> int:
     """The sub-batch size for `running` lanes after one of `size`: smaller by
     steps of 8 once they fit a bucket 8 times smaller, else unchanged (each
-    size is a compilation, so sizes are few: size, size / 8, size / 64, ...)."""
+    size is a compilation, so sizes are few: size, size / 8, size / 64, ...),
+    and never below MIN_SUB_BATCH."""
     while size >= 8 * bucket(running, multiple):
-        size = devices.round_up(bucket(size) // 8, multiple)
+        smaller = devices.round_up(bucket(size) // 8, multiple)
+        if smaller < MIN_SUB_BATCH:
+            break
+        size = smaller
     return size
 
 
@@ -63,6 +85,7 @@ def _put(full, part, idx):
 
 def pick(lanes):
     """(picked, padded): the indices of the True lanes, and those indices
-    repeated cyclically up to their bucket size."""
-    picked = np.flatnonzero(np.asarray(lanes))
-    return picked, np.resize(picked, bucket(picked.size))
+    repeated cyclically up to their sub-batch size (`sub_batch_size`)."""
+    lanes = np.asarray(lanes)
+    picked = np.flatnonzero(lanes)
+    return picked, np.resize(picked, sub_batch_size(picked.size, lanes.size))

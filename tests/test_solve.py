@@ -17,11 +17,31 @@ from conftest import random_grasp_batch
 def test_bucket_and_pick():
     assert [lanes.bucket(n) for n in (0, 1, 2, 3, 5, 64, 65)] == [1, 1, 2, 4, 8, 64, 128]
     assert lanes.bucket(5, multiple=3) == 9
+    # A batch smaller than MIN_SUB_BATCH: the sub-batch is that batch's bucket.
     picked, padded = lanes.pick(np.array([False, True, False, True, True]))
     np.testing.assert_array_equal(picked, [1, 3, 4])
-    np.testing.assert_array_equal(padded, [1, 3, 4, 1])
+    np.testing.assert_array_equal(padded, [1, 3, 4, 1, 3, 4, 1, 3])
     rows = lanes.take({"a": np.arange(10.0).reshape(5, 2)}, padded)["a"]
-    np.testing.assert_array_equal(rows, [[2, 3], [6, 7], [8, 9], [2, 3]])
+    np.testing.assert_array_equal(rows[:4], [[2, 3], [6, 7], [8, 9], [2, 3]])
+    # A large batch: 3 lanes are padded to MIN_SUB_BATCH, 100 to their bucket.
+    few = np.zeros(5000, bool)
+    few[[7, 70, 4999]] = True
+    picked, padded = lanes.pick(few)
+    assert padded.size == lanes.MIN_SUB_BATCH == 64
+    np.testing.assert_array_equal(padded[:6], [7, 70, 4999, 7, 70, 4999])
+    few[:100] = True
+    assert lanes.pick(few)[1].size == 128
+    assert lanes.sub_batch_size(3, 5000, multiple=3) == 66
+
+
+def test_next_size_shrinks_by_eights_down_to_the_floor():
+    assert lanes.next_size(5000, 5000) == 5000
+    assert lanes.next_size(1000, 5000) == 5000  # 1024 lanes would not hold 1000
+    assert lanes.next_size(100, 5000) == 128  # 8192 / 8 / 8
+    assert lanes.next_size(3, 5000) == 128  # not 16: under the floor
+    assert lanes.next_size(3, 512) == 64
+    assert lanes.next_size(3, 100) == 100  # 16 is under the floor
+    assert lanes.next_size(1, 64) == 64
 
 
 @pytest.fixture(scope="module")

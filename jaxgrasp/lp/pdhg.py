@@ -390,7 +390,7 @@ class PDHG:
         # Lanes that are skipped start done.
         state = state.replace(done=state.done | devices.shard(jnp.asarray(~mask), mesh))
         active = np.flatnonzero(mask)
-        size = lanes.bucket(active.size, k)
+        size = lanes.sub_batch_size(active.size, batch, k)
         while active.size:
             size = lanes.next_size(active.size, size, k)
             idx = np.resize(active, size)  # padding lanes repeat running ones
