@@ -17,10 +17,11 @@ A solver that runs in rounds shrinks its sub-batch with `next_size`. `take` and
 Sub-batches are at least `MIN_SUB_BATCH` lanes (or the whole batch, if it is
 smaller). Without that floor, every chunk of a large run met small sizes of
 its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
-size compiled the solver's graphs again: 20 compilations, about 5 s on a
-2-core CPU, in the second of four chunks of 1000 FPC postures, none with
-the floor (`experiments/bench_compaction.py`). A lane costs little on a GPU,
-and on that CPU the warm solve took the same time either way.
+size compiled the solver's graphs again: in the second of four chunks of
+1000 FPC postures, 10 compilations and 5.3-5.7 s on a 2-core CPU; with the
+floor none, 0.07-0.14 s (`experiments/bench_compaction.py`). A floor of 8 or
+16 left 6. A lane costs little on a GPU, and on that CPU the warm pass over
+the four chunks took the same time with every floor (0.19-0.20 s).
 """
 
 from __future__ import annotations
