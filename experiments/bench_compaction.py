@@ -24,25 +24,25 @@ and prints a table.
 import argparse
 import json
 import pathlib
-import platform
 import subprocess
 import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+# JAX and jaxgrasp are imported inside the functions: importing jaxgrasp starts
+# JAX's backend, and the parent process must not hold the device (a GPU's
+# memory) while its workers run.
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
 
 def worker(args):
     """One process, one floor: the run's figures as a JSON line on stdout."""
+    import bench_pipeline as bench  # float64 on, as in that benchmark
     import jax
-
-    jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy as np
 
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import bench_pipeline as bench
     from jaxgrasp import contacts, lanes, objects, table2
     from jaxgrasp.lp import IPM
     from jaxgrasp.solve import solve
@@ -58,10 +58,7 @@ def worker(args):
     q = bench.postures(bench.base_postures(hand, obj, fingers, model),
                        args.chunk * args.chunks, args.noise)
 
-    @jax.jit
-    def contacts_of(qc):
-        return jax.vmap(lambda qi: contacts.posture_contacts(hand, qi, obj, fingers, model)
-                        .contacts)(qc)
+    contacts_of = bench.contacts_fn(hand, obj, fingers, model)
 
     def whole(qc):
         c = contacts_of(qc)
@@ -69,21 +66,22 @@ def worker(args):
                     solver=IPM())
         return np.asarray(out.status), np.asarray(out.rho)
 
-    parts = [jnp.asarray(q[k * args.chunk:(k + 1) * args.chunk]) for k in range(args.chunks)]
-    first, warm = [], []
-    for rep in range(args.passes):
-        results, start = [], time.perf_counter()
-        for part in parts:
-            before, t = len(compiles), time.perf_counter()
-            results.append(whole(part))
-            if rep == 0:
-                first.append({"seconds": time.perf_counter() - t,
-                              "compilations": len(compiles) - before,
-                              "compile_seconds": float(sum(compiles[before:]))})
-        if rep:
-            warm.append(time.perf_counter() - start)
-    status = np.concatenate([s for s, _ in results])
-    rho = np.concatenate([r for _, r in results])
+    first = []
+
+    def recorded(qc):  # one chunk of the first pass: its time and compilations
+        before, start = len(compiles), time.perf_counter()
+        out = whole(qc)
+        first.append({"seconds": time.perf_counter() - start,
+                      "compilations": len(compiles) - before,
+                      "compile_seconds": float(sum(compiles[before:]))})
+        return out
+
+    parts = [(jnp.asarray(q[k * args.chunk:(k + 1) * args.chunk]), args.chunk)
+             for k in range(args.chunks)]
+    bench._passes(recorded, parts, 1, lambda out: None)
+    warm, outs = bench._passes(whole, parts, args.passes - 1, lambda out: None)
+    status = np.concatenate([out[0] for out, _ in outs])
+    rho = np.concatenate([out[1] for out, _ in outs])
     print(json.dumps({"floor": args.worker, "first_pass": first, "warm_passes": warm,
                       "status": status.tolist(), "rho": rho.tolist()}))
 
@@ -122,13 +120,10 @@ def main():
     if args.worker is not None:
         return worker(args)
 
-    import jax
-
     runs, reference = [], None
     for repeat in range(args.repeats):
         for floor in args.floors:
-            command = [sys.executable, __file__, "--worker", str(floor)] + [
-                a for a in sys.argv[1:]]
+            command = [sys.executable, __file__, "--worker", str(floor), *sys.argv[1:]]
             done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
             if done.returncode:
                 sys.stderr.write(done.stderr)
@@ -140,12 +135,13 @@ def main():
                          "warm_seconds": min(run["warm_passes"]), "statuses_equal": equal,
                          "max_rho_rel_err": err})
             print(format_run(runs[-1]), flush=True)
+    import bench_pipeline as bench
+    import jax
+
     device = jax.devices()[0]
     path = ROOT / "experiments" / "results" / f"bench_compaction_{device.platform}{args.tag}.json"
-    path.write_text(json.dumps({
-        "device": str(device), "device_kind": getattr(device, "device_kind", None),
-        "platform": device.platform, "host": platform.node(), "command": " ".join(sys.argv),
-        "runs": runs}, indent=1))
+    path.write_text(json.dumps({**bench.device_record(device), "command": " ".join(sys.argv),
+                                "runs": runs}, indent=1))
     print(f"wrote {path.relative_to(ROOT)}")
 
 

@@ -135,6 +135,23 @@ def base_postures(hand, obj, fingers, model, n=1024, seed=0):
     return np.asarray(result.q)[solved]
 
 
+def contacts_fn(hand, obj, fingers, model):
+    """Postures (B, nq) -> their Contacts (points, normals, Jacobians, dJ/dq), jitted."""
+
+    @jax.jit
+    def contacts_of(q):
+        return jax.vmap(lambda qi: contacts.posture_contacts(hand, qi, obj, fingers, model)
+                        .contacts)(q)
+
+    return contacts_of
+
+
+def device_record(device) -> dict:
+    """The device and host a benchmark ran on, for its JSON."""
+    return {"device": str(device), "device_kind": getattr(device, "device_kind", None),
+            "platform": device.platform, "host": platform.node()}
+
+
 def postures(base, size, noise, seed=1):
     rng = np.random.default_rng(seed)
     return base[np.arange(size) % len(base)] + rng.normal(0.0, noise, (size, base.shape[1]))
@@ -221,11 +238,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
     base = base_postures(hand, obj, fingers, model)
     settings = {"model": model}
 
-    @jax.jit
-    def contacts_of(q):
-        return jax.vmap(lambda qi: contacts.posture_contacts(hand, qi, obj, fingers, model)
-                        .contacts)(q)
-
+    contacts_of = contacts_fn(hand, obj, fingers, model)
     tip_local = jnp.asarray(np.random.default_rng(2).normal(scale=0.01, size=(hand.num_fingers, 3)))
     jacobian_dq = jax.jit(jax.vmap(lambda qi: hand_lib.point_jacobian_dq(hand, qi, tip_local)))
     jacobian_dq_ad = jax.jit(jax.vmap(jax.jacfwd(
@@ -492,8 +505,7 @@ def main():
 
     def save():
         path.write_text(json.dumps({
-            "device": str(device), "device_kind": getattr(device, "device_kind", None),
-            "platform": device.platform, "host": platform.node(), "cpu": platform.processor(),
+            **device_record(device), "cpu": platform.processor(),
             "peaks": card_peaks(device), "command": " ".join(sys.argv), "rows": rows}, indent=1))
 
     for name in args.cases:

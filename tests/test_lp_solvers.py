@@ -183,12 +183,13 @@ def test_ipm_non_finite_and_masked_lanes_do_not_hold_up_the_batch():
     np.testing.assert_allclose(np.asarray(out.objective)[good], ref.objective, rtol=1e-9)
 
 
-@pytest.mark.parametrize("floor, batch", [(1, 64), (None, 512)])
-def test_ipm_lane_compaction_gives_the_uncompacted_answers(monkeypatch, floor, batch):
+@pytest.mark.parametrize("floor, sizes", [(1, [64, 8, 1]), (None, [64, 64, 64])])
+def test_ipm_lane_compaction_gives_the_uncompacted_answers(monkeypatch, floor, sizes):
     """Lanes still running after a round of round_iters go on from where they
     stopped in a compacted sub-batch: the same points as one uncompacted run
     (here round_iters = 2 stops every lane several times). Without a floor on
-    the sub-batch (1) and with the default one (lanes.MIN_SUB_BATCH)."""
+    the sub-batch (1), the sub-batches shrink by eights to one lane; with the
+    default floor (lanes.MIN_SUB_BATCH = 64) they stop at 64."""
     from jaxgrasp.lp import ipm as ipm_module
     if floor is not None:
         monkeypatch.setattr(ipm_module.lanes, "MIN_SUB_BATCH", floor)
@@ -196,10 +197,9 @@ def test_ipm_lane_compaction_gives_the_uncompacted_answers(monkeypatch, floor, b
     take = ipm_module.lanes.take
     monkeypatch.setattr(ipm_module.lanes, "take",
                         lambda tree, idx: gathered.append(len(idx)) or take(tree, idx))
-    lp = random_lp(14, batch=batch)  # 7 to 11 iterations: the last rounds have few lanes running
+    lp = random_lp(14, batch=512)  # 7 to 11 iterations: the last rounds have few lanes running
     compacted, whole = IPM(round_iters=2).solve(lp), IPM(round_iters=80).solve(lp)
-    assert gathered and max(gathered) <= batch // 8  # some rounds ran compacted
-    assert min(gathered) >= min(ipm_module.lanes.MIN_SUB_BATCH, batch)
+    assert gathered == sizes  # the rounds after the first ran compacted
     np.testing.assert_array_equal(compacted.status, whole.status)
     np.testing.assert_array_equal(compacted.iterations, whole.iterations)
     np.testing.assert_allclose(compacted.x, whole.x, rtol=1e-12, atol=1e-14)
