@@ -1,14 +1,15 @@
 """Lane compaction over a run of several chunks: compilations and time, by the sub-batch floor.
 
-    python experiments/bench_compaction.py [--case fpc3] [--chunk 1000] [--chunks 4]
-        [--floors 1 64] [--repeats 2] [--passes 3] [--tag ""]
+    python experiments/bench_compaction.py [--case fpc3] [--solver "ipm f64"] [--chunk 1000]
+        [--chunks 4] [--floors 1 64] [--repeats 2] [--passes 3] [--tag ""]
 
 `jaxgrasp.solve` solves the lanes that need phase 1, the lanes an IPM round
 left running and the lanes the first polish ratio did not finish as padded
 sub-batches (`jaxgrasp.lanes`). Each new sub-batch size compiles the solver's
 graphs; `lanes.MIN_SUB_BATCH` merges the small sizes. This script runs the
 benchmark's end to end (`bench_pipeline.py`: postures of the stand-in hand ->
-contacts -> LP (29) -> `solve` with the IPM, phase 1 included) over --chunks
+contacts -> LP (29) -> `solve` with --solver, one of that benchmark's
+solver labels (default the IPM), phase 1 included) over --chunks
 chunks of --chunk postures, --passes times, once per floor in --floors
 (1: no floor, the sizes before it), in a fresh process each (the compilation
 caches are per process), the floors alternating, --repeats times.
@@ -44,7 +45,6 @@ def worker(args):
     import numpy as np
 
     from jaxgrasp import contacts, lanes, objects, table2
-    from jaxgrasp.lp import IPM
     from jaxgrasp.solve import solve
 
     lanes.MIN_SUB_BATCH = args.worker
@@ -59,11 +59,15 @@ def worker(args):
                        args.chunk * args.chunks, args.noise)
 
     contacts_of = bench.contacts_fn(hand, obj, fingers, model)
+    solvers = dict(bench.SOLVERS)
+    if args.solver not in solvers:  # checked here: the parent does not import jaxgrasp
+        raise SystemExit(f"--solver must be one of {list(solvers)}, got {args.solver!r}")
+    solver = solvers[args.solver]
 
     def whole(qc):
         c = contacts_of(qc)
         out = solve(contacts.grasp_problem(c, hand, batch=c.position.shape[0], model=model),
-                    solver=IPM())
+                    solver=solver)
         return np.asarray(out.status), np.asarray(out.rho)
 
     first = []
@@ -101,6 +105,8 @@ def compare(reference, run):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", default="fpc3", choices=["fpc3", "fpc4", "soft3"])
+    parser.add_argument("--solver", default="ipm f64",
+                        help="a solver label of bench_pipeline.py (SOLVERS)")
     parser.add_argument("--chunk", type=int, default=1000)
     parser.add_argument("--chunks", type=int, default=4)
     parser.add_argument("--floors", type=int, nargs="+", default=[1, 64])
@@ -141,7 +147,7 @@ def main():
     device = jax.devices()[0]
     path = ROOT / "experiments" / "results" / f"bench_compaction_{device.platform}{args.tag}.json"
     path.write_text(json.dumps({**bench.device_record(device), "command": " ".join(sys.argv),
-                                "runs": runs}, indent=1))
+                                "case": args.case, "solver": args.solver, "runs": runs}, indent=1))
     print(f"wrote {path.relative_to(ROOT)}")
 
 
