@@ -20,8 +20,11 @@ its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
 size compiled the solver's graphs again: in the second of four chunks of
 1000 FPC postures, 10 compilations and 5.3-5.7 s on a 2-core CPU; with the
 floor none, 0.07-0.14 s (`experiments/bench_compaction.py`). A floor of 8 or
-16 left 6. A lane costs little on a GPU, and on that CPU the warm pass over
-the four chunks took the same time with every floor (0.19-0.20 s).
+16 left 6. A lane costs little on a GPU, and on that CPU the IPM's warm pass
+over the four chunks took the same time with every floor (0.19-0.20 s). The
+PDHG's tail (a few lanes running for thousands of iterations) now runs 128
+lanes wide, not 16 or 2: on that CPU its warm pass took 3.1-3.6 s against
+2.3 s (its second chunk compiled 6 graphs, 6.2 s, against 25, 26 s).
 """
 
 from __future__ import annotations
