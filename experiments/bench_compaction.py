@@ -47,6 +47,12 @@ def worker(args):
     from jaxgrasp import contacts, lanes, objects, table2
     from jaxgrasp.solve import solve
 
+    # Checked here, before the postures are made: the parent does not import jaxgrasp.
+    solvers = dict(bench.SOLVERS)
+    if args.solver not in solvers:
+        raise SystemExit(f"--solver must be one of {list(solvers)}, got {args.solver!r}")
+    solver = solvers[args.solver]
+
     lanes.MIN_SUB_BATCH = args.worker
     compiles = []
     jax.monitoring.register_event_duration_secs_listener(
@@ -59,10 +65,6 @@ def worker(args):
                        args.chunk * args.chunks, args.noise)
 
     contacts_of = bench.contacts_fn(hand, obj, fingers, model)
-    solvers = dict(bench.SOLVERS)
-    if args.solver not in solvers:  # checked here: the parent does not import jaxgrasp
-        raise SystemExit(f"--solver must be one of {list(solvers)}, got {args.solver!r}")
-    solver = solvers[args.solver]
 
     def whole(qc):
         c = contacts_of(qc)
