@@ -43,6 +43,7 @@ and prints a table.
 """
 
 import argparse
+import contextlib
 import cProfile
 import io
 import json
@@ -268,13 +269,14 @@ def run_case(name, hand, sizes, args, rows, save, device):
 
     ipm = dict(SOLVERS)["ipm f64"]  # the gradient's and end to end's reference
 
-    @jax.jit
-    def gradient(q):
-        def rho(qi):
-            c = contacts.posture_contacts(hand, qi, obj, fingers, model).contacts
-            return optimal_value(program.build_program(contacts.grasp_problem(c, hand, **settings,
-                                                                              with_stiffness=False)).lp, ipm)
-        return jax.vmap(jax.grad(rho))(q)
+    def rho(qi):
+        c = contacts.posture_contacts(hand, qi, obj, fingers, model).contacts
+        return optimal_value(program.build_program(contacts.grasp_problem(c, hand, **settings,
+                                                                          with_stiffness=False)).lp, ipm)
+
+    gradient = jax.jit(jax.vmap(jax.grad(rho)))
+    # Traced under `_plain_spectral_norm`: reverse mode through the Jacobi sweeps.
+    gradient_plain_norm = jax.jit(jax.vmap(jax.grad(rho)))
 
     solvers = [(label, solver) for label, solver in SOLVERS if label in args.solvers]
     if "ipm f64" not in dict(solvers):
@@ -342,6 +344,10 @@ def run_case(name, hand, sizes, args, rows, save, device):
         grad_q = q[:min(chunk, args.gradient_max)]
         _, t = timed(gradient, jnp.asarray(grad_q))
         row["stages_s"]["gradient d rho/dq (IPM, per posture x B)"] = t * size / len(grad_q)
+        with _plain_spectral_norm():
+            _, t = timed(gradient_plain_norm, jnp.asarray(grad_q))
+        row["stages_s"]["gradient d rho/dq, norms differentiated through Jacobi (before)"] = (
+            t * size / len(grad_q))
         # End to end: the fastest solver at the accuracy target (on HiGHS's sample)
         # that leaves no more lanes unconverged in the whole batch than the IPM.
         reference_unconverged = next(s["lanes_not_converged"] for s in row["solvers"]
@@ -398,6 +404,18 @@ def run_case(name, hand, sizes, args, rows, save, device):
         rows.append(row)
         save()
         print(format_row(row), flush=True)
+
+
+@contextlib.contextmanager
+def _plain_spectral_norm():
+    """Functions traced inside see `dense.spectral_norm_plain`: the margins' norms
+    differentiated through the Jacobi sweeps, as before their closed-form derivative."""
+    closed_form = dense.spectral_norm
+    dense.spectral_norm = dense.spectral_norm_plain
+    try:
+        yield
+    finally:
+        dense.spectral_norm = closed_form
 
 
 def jacobian_uncertainty_library_pinv(problem):

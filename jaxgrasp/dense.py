@@ -13,7 +13,9 @@ same reason. Above `UNROLL_MAX` the library routines are used.
 
 The margins (18), (26) need spectral norms of many 3 x 3 and 4 x 4 matrices;
 `spectral_norm` takes them from unrolled Jacobi eigenvalues of the Gram matrix,
-in place of a batched SVD (3.4x faster margins on the H100, README), and the
+in place of a batched SVD (3.4x faster margins on the H100, README), with a
+closed-form derivative (the top singular pair) so that gradients do not run
+backwards through the sweeps, and the
 pseudo-inverses of the 3 x nq finger Jacobians from one-sided Jacobi
 (`pseudo_inverse`). The grasp matrix's factorisation (`grasp.factor`) is an
 unrolled Householder QR (`householder_qr`), and the polish's (A_S^T A_S)^+ an
@@ -21,6 +23,8 @@ unrolled Jacobi eigendecomposition with vectors (`symmetric_eigen`).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -185,17 +189,53 @@ def symmetric_eigenvalues(S, sweeps=None):
     return symmetric_eigen(S, sweeps, vectors=False)[0]
 
 
+def gram(X):
+    """The smaller Gram matrix of X (p x q): X^T X (q x q) if q <= p, else X X^T."""
+    return X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
+
+
+def _norm_from_top(top):
+    """sqrt(top) for top >= 0, 0 (with a finite derivative) at top = 0."""
+    positive = top > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), 0.0)
+
+
+def spectral_norm_plain(X, sweeps=None):
+    """`spectral_norm` without its custom derivative: autodiff runs through the
+    Jacobi sweeps (about 5x slower in reverse mode; kept for the benchmark's
+    "before" and as the tests' reference)."""
+    return _norm_from_top(jnp.max(symmetric_eigenvalues(gram(X), sweeps)))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def spectral_norm(X, sweeps=None):
     """Largest singular value of a small matrix X (p x q): the square root of the
     largest eigenvalue of its smaller Gram matrix (`symmetric_eigenvalues`).
 
-    Its derivative at X = 0 is 0 (a subgradient; `jnp.linalg.norm(X, 2)` gives
-    another, I / (2 min(p, q))), never NaN.
+    Its derivative is the closed form d sigma = d lambda_max / (2 sigma),
+    d lambda_i = v_i^T d(Gram) v_i (= u^T dX v for the top singular pair),
+    from the Jacobi eigenvectors v_i of the Gram matrix, in place of
+    differentiating the sweeps. Where the largest eigenvalue is repeated, the
+    tied d lambda_i are averaged (as `jnp.max` splits a tie; a subgradient of
+    the convex norm, as `jnp.linalg.norm(X, 2)` gives); at X = 0 it is 0, never NaN.
     """
-    gram = X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
-    top = jnp.max(symmetric_eigenvalues(gram, sweeps))
+    return spectral_norm_plain(X, sweeps)
+
+
+@spectral_norm.defjvp
+def _spectral_norm_jvp(sweeps, primals, tangents):
+    (X,), (dX,) = primals, tangents
+    w, V = symmetric_eigen(gram(X), sweeps)
+    top = jnp.max(w)
+    sigma = _norm_from_top(top)
+    tall = X.shape[-1] <= X.shape[-2]
+    # d lambda_i = 2 (X v_i) . (dX v_i) (tall), 2 (X^T v_i) . (dX^T v_i) (wide).
+    image, d_image = (X @ V, dX @ V) if tall else (X.T @ V, dX.T @ V)
+    d_eigen = 2.0 * jnp.sum(image * d_image, axis=0)
+    tied = (w == top).astype(X.dtype)
+    d_top = jnp.sum(tied * d_eigen) / jnp.sum(tied)
     positive = top > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), 0.0)
+    return sigma, jnp.where(positive, d_top / (2.0 * jnp.where(positive, sigma, 1.0)), 0.0)
 
 
 def pinv_rtol(m: int, n: int, dtype) -> float:

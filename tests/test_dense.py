@@ -119,6 +119,27 @@ def test_spectral_norm_gradient():
     np.testing.assert_array_equal(jax.grad(dense.spectral_norm)(jnp.zeros((3, 3))), 0.0)
 
 
+@pytest.mark.parametrize("shape", [(3, 3), (4, 3), (3, 4), (4, 4)])
+def test_spectral_norm_closed_form_derivative(shape):
+    """The custom JVP (top singular pair) against central differences of numpy's
+    norm, and against autodiff through the Jacobi sweeps (`spectral_norm_plain`)."""
+    rng = np.random.default_rng(10 + sum(shape))
+    X = rng.normal(size=(200,) + shape)
+    X[100:] *= 1e-6  # small scale: d sigma must not lose precision
+    E = rng.normal(size=X.shape)
+    eps = 1e-6 * np.abs(X).max(axis=(1, 2))
+    fd = np.array([(np.linalg.norm(x + h * e, 2) - np.linalg.norm(x - h * e, 2)) / (2 * h)
+                   for x, e, h in zip(X, E, eps)])
+    grad = np.asarray(jax.vmap(jax.grad(dense.spectral_norm))(jnp.asarray(X)))
+    np.testing.assert_allclose(np.sum(grad * E, axis=(1, 2)), fd, rtol=1e-6, atol=1e-8)
+    U, _, Vt = np.linalg.svd(X)
+    np.testing.assert_allclose(grad, U[:, :, :1] * Vt[:, :1, :], atol=1e-10)
+    plain = np.asarray(jax.vmap(jax.grad(dense.spectral_norm_plain))(jnp.asarray(X)))
+    np.testing.assert_allclose(grad, plain, atol=1e-10)
+    tangent = jax.jvp(jax.vmap(dense.spectral_norm), (jnp.asarray(X),), (jnp.asarray(E),))[1]
+    np.testing.assert_allclose(tangent, np.sum(grad * E, axis=(1, 2)), rtol=1e-12, atol=1e-15)
+
+
 @pytest.mark.parametrize("m,n", [(6, 6), (9, 6), (12, 6), (20, 6)])
 def test_householder_qr_matches_numpy(m, n):
     rng = np.random.default_rng(m)

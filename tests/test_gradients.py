@@ -11,6 +11,7 @@ from jaxgrasp.lp.value import optimal_value
 from jaxgrasp.program import build_program
 from jaxgrasp.sensitivity import rho_star
 from jaxgrasp.solve import solve
+from jaxgrasp.types import LP
 
 from conftest import random_problem
 
@@ -107,3 +108,30 @@ def test_lp_value_gradient_in_lp_data():
     np.testing.assert_allclose(gb, -np.asarray(out.y), atol=1e-8)
     np.testing.assert_allclose(gc, out.x, atol=1e-8)
     np.testing.assert_allclose(gA, np.outer(out.y, out.x), atol=1e-8)
+
+
+@pytest.mark.parametrize("solver", [IPM(), PDHG(), HiGHS()], ids=["ipm", "pdhg", "highs"])
+def test_lp_value_and_gradient_are_nan_without_an_optimum(solver):
+    """An infeasible or unbounded LP has no value: NaN and a NaN gradient (the
+    batched solvers' c.x of their last iterate would be a meaningless number),
+    also beside a solved lane in one vmapped batch."""
+    A = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    infeasible = LP(c=jnp.array([1.0, 0.0]), A=A, b=jnp.array([-1.0, -1.0, 1.0, 1.0]))
+    unbounded = LP(c=jnp.array([-1.0, -1.0]), A=jnp.array([[0.0, 1.0], [-1.0, 0.0]]),
+                   b=jnp.array([1.0, 0.0]))
+    solved = LP(c=jnp.array([1.0, 1.0]), A=A, b=jnp.array([2.0, -1.0, 3.0, -0.5]))
+
+    def value(c, A, b):
+        return optimal_value(LP(c=c, A=A, b=b), solver)
+
+    for lp in (infeasible, unbounded):
+        assert np.isnan(float(value(lp.c, lp.A, lp.b)))
+        for g in jax.grad(value, argnums=(0, 1, 2))(lp.c, lp.A, lp.b):
+            assert np.all(np.isnan(np.asarray(g)))
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), solved, infeasible)
+    values = jax.vmap(value)(batch.c, batch.A, batch.b)
+    grads = jax.vmap(jax.grad(value))(batch.c, batch.A, batch.b)
+    # min x1 + x2 s.t. 1 <= x1 <= 2, 0.5 <= x2 <= 3: 1.5 at (1, 0.5), d v / d c = x*.
+    np.testing.assert_allclose(values[0], 1.5, rtol=1e-8)
+    np.testing.assert_allclose(grads[0], [1.0, 0.5], rtol=1e-7)
+    assert np.isnan(float(values[1])) and np.all(np.isnan(np.asarray(grads[1])))

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import LP
-from .solution import LPSolution
+from .solution import LPSolution, LPStatus
 
 
 def _solve(solver, lp: LP) -> LPSolution:
@@ -37,9 +37,16 @@ def _solve(solver, lp: LP) -> LPSolution:
     return LPSolution(x=x, y=y, objective=obj, status=status, iterations=jnp.zeros((), jnp.int32))
 
 
+def _optimal(solution: LPSolution):
+    """The objective where the solver reports OPTIMAL, else NaN (the batched
+    solvers leave c.x of their last iterate, with the status, on the others)."""
+    optimal = solution.status == int(LPStatus.OPTIMAL)
+    return optimal, jnp.where(optimal, solution.objective, jnp.nan)
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _value(solver, c, A, b):
-    return _solve(solver, LP(c=c, A=A, b=b)).objective
+    return _optimal(_solve(solver, LP(c=c, A=A, b=b)))[1]
 
 
 @_value.defjvp
@@ -47,14 +54,19 @@ def _value_jvp(solver, primals, tangents):
     c, A, b = primals
     dc, dA, db = tangents
     solution = _solve(solver, LP(c=c, A=A, b=b))
-    x = jax.lax.stop_gradient(solution.x)
-    y = jax.lax.stop_gradient(solution.y)
-    return solution.objective, dc @ x + y @ (dA @ x) - y @ db
+    optimal, value = _optimal(solution)
+    # No optimum (an infeasibility certificate, no convergence): NaN, not the
+    # derivative of a meaningless c.x. The NaN goes into the (constant) x*, y*,
+    # so that the tangent stays linear and reverse mode gives NaN too.
+    x = jax.lax.stop_gradient(jnp.where(optimal, solution.x, jnp.nan))
+    y = jax.lax.stop_gradient(jnp.where(optimal, solution.y, jnp.nan))
+    return value, dc @ x + y @ (dA @ x) - y @ db
 
 
 def optimal_value(lp: LP, solver):
     """min c.x s.t. A x <= b for one LP, differentiable in (c, A, b) (envelope theorem).
 
-    NaN where the solver finds no optimum. Batch with jax.vmap.
+    NaN, value and derivative, where the solver's status is not OPTIMAL. Batch
+    with jax.vmap.
     """
     return _value(solver, lp.c, lp.A, lp.b)
