@@ -202,8 +202,8 @@ def _norm_from_top(top):
 
 def spectral_norm_plain(X, sweeps=None):
     """`spectral_norm` without its custom derivative: autodiff runs through the
-    Jacobi sweeps (about 5x slower in reverse mode; kept for the benchmark's
-    "before" and as the tests' reference)."""
+    Jacobi sweeps (reverse mode through the whole LP build was 4-5x slower with
+    it, stop 24; kept for the benchmark's "before" and as the tests' reference)."""
     return _norm_from_top(jnp.max(symmetric_eigenvalues(gram(X), sweeps)))
 
 
