@@ -21,8 +21,19 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxgrasp import frames, rews  # noqa: E402
-from jaxgrasp.types import (ContactModel, Contacts, Formulation, GraspProblem,  # noqa: E402
+from jaxgrasp.types import (LP, ContactModel, Contacts, Formulation, GraspProblem,  # noqa: E402
                             chain_indices)
+
+
+def infeasible_lps():
+    """(primal infeasible, unbounded) LPs, each of two variables."""
+    # x1 <= -1 and -x1 <= -1 (x1 >= 1), |x2| <= 1: primal infeasible, dual feasible.
+    A = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    primal = LP(c=jnp.array([1.0, 0.0]), A=A, b=jnp.array([-1.0, -1.0, 1.0, 1.0]))
+    # min -x1 - x2 s.t. x2 <= 1, -x1 <= 0: x1 unbounded above, so the objective is.
+    dual = LP(c=jnp.array([-1.0, -1.0]), A=jnp.array([[0.0, 1.0], [-1.0, 0.0]]),
+              b=jnp.array([1.0, 0.0]))
+    return primal, dual
 
 
 def random_problem(seed, model="fpc", num_contacts=3, formulation="uncertain", p_max=0.002,

@@ -13,7 +13,7 @@ from jaxgrasp.sensitivity import rho_star
 from jaxgrasp.solve import solve
 from jaxgrasp.types import LP
 
-from conftest import random_problem
+from conftest import infeasible_lps, random_problem
 
 
 def non_degenerate(problem):
@@ -115,11 +115,8 @@ def test_lp_value_and_gradient_are_nan_without_an_optimum(solver):
     """An infeasible or unbounded LP has no value: NaN and a NaN gradient (the
     batched solvers' c.x of their last iterate would be a meaningless number),
     also beside a solved lane in one vmapped batch."""
-    A = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    infeasible = LP(c=jnp.array([1.0, 0.0]), A=A, b=jnp.array([-1.0, -1.0, 1.0, 1.0]))
-    unbounded = LP(c=jnp.array([-1.0, -1.0]), A=jnp.array([[0.0, 1.0], [-1.0, 0.0]]),
-                   b=jnp.array([1.0, 0.0]))
-    solved = LP(c=jnp.array([1.0, 1.0]), A=A, b=jnp.array([2.0, -1.0, 3.0, -0.5]))
+    infeasible, unbounded = infeasible_lps()
+    solved = infeasible.replace(c=jnp.array([1.0, 1.0]), b=jnp.array([2.0, -1.0, 3.0, -0.5]))
 
     def value(c, A, b):
         return optimal_value(LP(c=c, A=A, b=b), solver)

@@ -11,6 +11,8 @@ import pytest
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
 from jaxgrasp.types import LP
 
+from conftest import infeasible_lps
+
 
 def random_lp(seed, m=30, n=6, batch=None):
     """Feasible, bounded LP: b = A x0 + slack, c = -A^T y0 with y0 >= 0 on a few rows."""
@@ -53,16 +55,6 @@ def test_bounds(solver):
     np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-8, atol=1e-9)
     x = np.asarray(out.x)
     assert np.all(x >= np.asarray(lower) - 1e-9) and np.all(x <= np.asarray(upper) + 1e-9)
-
-
-def infeasible_lps():
-    # x1 <= -1 and -x1 <= -1 (x1 >= 1), |x2| <= 1: primal infeasible, dual feasible.
-    A = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    primal = LP(c=jnp.array([1.0, 0.0]), A=A, b=jnp.array([-1.0, -1.0, 1.0, 1.0]))
-    # min -x1 - x2 s.t. x2 <= 1, -x1 <= 0: x1 unbounded above, so the objective is.
-    dual = LP(c=jnp.array([-1.0, -1.0]), A=jnp.array([[0.0, 1.0], [-1.0, 0.0]]),
-              b=jnp.array([1.0, 0.0]))
-    return primal, dual
 
 
 @pytest.mark.parametrize("solver", SOLVERS, ids=["pdhg", "ipm"])
