@@ -194,10 +194,16 @@ def gram(X):
     return X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
 
 
+def _zero_unless_nan(a):
+    """0 where a is a number, NaN where it is NaN: the value of a norm at
+    a <= 0, so that a NaN input is never read as a zero norm."""
+    return jnp.where(jnp.isnan(a), a, 0.0)
+
+
 def _norm_from_top(top):
-    """sqrt(top) for top >= 0, 0 (with a finite derivative) at top = 0."""
+    """sqrt(top) for top > 0; 0 (with a finite derivative) at top = 0; NaN for NaN."""
     positive = top > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), 0.0)
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, top, 1.0)), _zero_unless_nan(top))
 
 
 def spectral_norm_plain(X, sweeps=None):
@@ -218,6 +224,7 @@ def spectral_norm(X, sweeps=None):
     differentiating the sweeps. Where the largest eigenvalue is repeated, the
     tied d lambda_i are averaged (as `jnp.max` splits a tie; a subgradient of
     the convex norm, as `jnp.linalg.norm(X, 2)` gives); at X = 0 it is 0, never NaN.
+    Where X has a NaN, value and derivative are NaN (before stop 24 the value was 0).
     """
     return spectral_norm_plain(X, sweeps)
 
@@ -235,7 +242,8 @@ def _spectral_norm_jvp(sweeps, primals, tangents):
     tied = (w == top).astype(X.dtype)
     d_top = jnp.sum(tied * d_eigen) / jnp.sum(tied)
     positive = top > 0
-    return sigma, jnp.where(positive, d_top / (2.0 * jnp.where(positive, sigma, 1.0)), 0.0)
+    return sigma, jnp.where(positive, d_top / (2.0 * jnp.where(positive, sigma, 1.0)),
+                            _zero_unless_nan(top))
 
 
 def pinv_rtol(m: int, n: int, dtype) -> float:
@@ -356,7 +364,7 @@ def spectral_norm_bound(X, squarings=8):
     Each square is taken of S / trace(S), so nothing overflows, and no start
     vector can miss the top eigenvector (as power iteration's can). For
     decisions (a rank test), not for values that need full precision: there
-    `spectral_norm` is exact.
+    `spectral_norm` is exact. NaN where X has a NaN.
     """
     gram = X.T @ X if X.shape[-1] <= X.shape[-2] else X @ X.T
     k = squarings
@@ -369,4 +377,4 @@ def spectral_norm_bound(X, squarings=8):
         gram = gram @ gram
     top = jnp.trace(gram)
     log_lambda = log_lambda + jnp.log(jnp.where(top > 0, top, 1.0)) / 2.0 ** k
-    return jnp.where(top > 0, jnp.exp(0.5 * log_lambda), 0.0)
+    return jnp.where(top > 0, jnp.exp(0.5 * log_lambda), _zero_unless_nan(top))

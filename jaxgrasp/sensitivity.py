@@ -1,19 +1,46 @@
 """rho* of (29) / (6) as a differentiable function of the grasp problem.
 
 `rho_star(problem)` builds the collapsed LP in JAX and returns its optimal
-value through `lp.value.optimal_value` (envelope theorem), so jax.grad gives
-d rho* / d(contact positions, normals, Jacobians, mu, P_max, REWS, tau_max)
-without differentiating the solver. Valid where the LP has a unique primal
-and dual solution; NaN where it has none (friction-infeasible).
+value through `lp.value.optimal_value_and_status` (envelope theorem), so
+jax.grad gives d rho* / d(contact positions, normals, Jacobians, mu, P_max,
+REWS, tau_max) without differentiating the solver. Valid where the LP has a
+unique primal and dual solution; NaN, value and gradient, where the grasp has
+no rho*: `rho_star_with_status` also returns the grasp's Status, the same as
+`solve.solve` gives it except that no phase-1 LP is run (a lane the solver did
+not finish stays not_converged, where `solve` may find it friction-infeasible).
 """
 
+import jax
+import jax.numpy as jnp
+
 from .lp import IPM
-from .lp.value import optimal_value
+from .lp.value import optimal_value_and_status
 from .program import build_program
-from .types import GraspProblem
+from .solve import grasp_status
+from .types import GraspProblem, Status
+
+
+def rho_star_with_status(problem: GraspProblem, solver=None):
+    """(rho*, status) of one grasp (vmap for a batch).
+
+    rho* is differentiable in every array of `problem` and NaN, with a NaN
+    gradient, unless status is graspable or cannot_grasp; status is an int32
+    `types.Status`, an auxiliary output: use
+    `jax.value_and_grad(lambda p: rho_star_with_status(p), has_aux=True)`.
+    Invalid inputs (`program.validity`) and mu_eq <= 0 (19) are NaN whatever
+    the LP solver returns for them.
+    """
+    solver = IPM() if solver is None else solver
+    program = build_program(problem)
+    value, lp_status = optimal_value_and_status(program.lp, solver)
+    status = grasp_status(program.valid, program.friction_feasible, lp_status, value,
+                          jnp.nan, 0.0)
+    solved = (status == int(Status.GRASPABLE)) | (status == int(Status.CANNOT_GRASP))
+    # A product, not a where: its derivative is NaN too on the unsolved grasps.
+    return value * jax.lax.stop_gradient(jnp.where(solved, 1.0, jnp.nan)), status
 
 
 def rho_star(problem: GraspProblem, solver=None):
-    """rho* of one grasp (vmap for a batch); differentiable in every array of `problem`."""
-    solver = IPM() if solver is None else solver
-    return optimal_value(build_program(problem).lp, solver)
+    """rho* of one grasp (vmap for a batch); differentiable in every array of
+    `problem`; NaN where `rho_star_with_status` gives no solved status."""
+    return rho_star_with_status(problem, solver)[0]

@@ -105,22 +105,35 @@ def feasibility_bounds(lp: LP):
 
 
 def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol):
-    """Status per grasp from the validity flags, the LP status, rho* and the
-    phase-1 violation (NaN where phase 1 was not run or did not converge)."""
-    valid, feasible = np.asarray(valid, bool), np.asarray(friction_feasible, bool)
-    lp_status, rho = np.asarray(lp_status), np.asarray(rho)
-    violation = np.asarray(violation)
-    status = np.full(lp_status.shape, int(Status.NOT_CONVERGED))
-    optimal = lp_status == LPStatus.OPTIMAL
-    status[optimal & (rho <= 1.0)] = Status.GRASPABLE
-    status[optimal & ~(rho <= 1.0)] = Status.CANNOT_GRASP
-    infeasible = ~optimal & ((violation > violation_tol)
-                             | (lp_status == LPStatus.PRIMAL_INFEASIBLE))
-    status[infeasible] = Status.FRICTION_INFEASIBLE
-    status[lp_status == LPStatus.DUAL_INFEASIBLE] = Status.INVALID_INPUT
-    status[~feasible] = Status.FRICTION_INFEASIBLE
-    status[~valid] = Status.INVALID_INPUT
-    return status
+    """Status per grasp (int32) from the validity flags, the LP status, rho*
+    and the phase-1 violation (NaN where phase 1 was not run or did not
+    converge). Traceable: `solve` calls it on host arrays, and
+    `sensitivity.rho_star_with_status` inside jit, vmap and grad.
+
+    The first condition that holds decides: invalid input; mu_eq <= 0 (19);
+    an unbounded LP (invalid data); no optimum and a phase-1 violation above
+    the tolerance, or an infeasibility certificate (friction-infeasible);
+    rho* <= 1 (graspable); any other optimum (cannot grasp); else not converged.
+    """
+    # numpy on host arrays (solve: exact float64 comparisons whatever JAX's
+    # precision), jax.numpy under tracing.
+    xp = jnp if any(isinstance(a, jax.Array) for a in (
+        valid, friction_feasible, lp_status, rho, violation, violation_tol)) else np
+    lp_status = xp.asarray(lp_status)
+    optimal = lp_status == int(LPStatus.OPTIMAL)
+    no_optimum_infeasible = ~optimal & ((xp.asarray(violation) > violation_tol)
+                                        | (lp_status == int(LPStatus.PRIMAL_INFEASIBLE)))
+    rules = [
+        (~xp.asarray(valid, bool), Status.INVALID_INPUT),
+        (~xp.asarray(friction_feasible, bool), Status.FRICTION_INFEASIBLE),
+        (lp_status == int(LPStatus.DUAL_INFEASIBLE), Status.INVALID_INPUT),
+        (no_optimum_infeasible, Status.FRICTION_INFEASIBLE),
+        (optimal & (xp.asarray(rho) <= 1.0), Status.GRASPABLE),
+        (optimal, Status.CANNOT_GRASP),
+    ]
+    conditions = [xp.broadcast_to(cond, lp_status.shape) for cond, _ in rules]
+    return xp.select(conditions, [xp.int32(status) for _, status in rules],
+                     xp.int32(Status.NOT_CONVERGED))
 
 
 def phase_one(solver, lp: LP, lanes) -> np.ndarray:
@@ -304,8 +317,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     x = jax.device_put(jnp.asarray(lp_solution.x), program.lp.c.sharding)
     readout = (_read_batch if batched else _read_one)(problem, program, x)
     clock.step("readout", readout)
-    status = grasp_status(valid, feasible, lp_status, np.asarray(readout.rho), violation,
-                          VIOLATION_TOL * scale)
+    status = np.asarray(grasp_status(valid, feasible, lp_status, np.asarray(readout.rho),
+                                     violation, VIOLATION_TOL * scale), dtype=np.int64)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
     readout = _hide_unsolved(readout, jnp.asarray(solved))
     clock.step("status", readout)

@@ -140,6 +140,22 @@ def test_spectral_norm_closed_form_derivative(shape):
     np.testing.assert_allclose(tangent, np.sum(grad * E, axis=(1, 2)), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("shape", [(3, 3), (3, 2), (2, 4)])
+def test_norms_of_a_matrix_with_a_nan_are_nan(shape):
+    """A NaN entry gives a NaN norm and derivative, never the 0 of a zero matrix
+    (the `top > 0` guard read NaN as 0 before stop 24, which hid a NaN in a
+    Jacobian's derivative from margin (26)); the zero matrix still gives 0."""
+    rng = np.random.default_rng(sum(shape))
+    X = rng.normal(size=shape)
+    X[0, 1] = np.nan
+    for norm in (dense.spectral_norm, dense.spectral_norm_plain, dense.spectral_norm_bound):
+        assert np.isnan(float(norm(jnp.asarray(X))))
+        assert float(norm(jnp.zeros(shape))) == 0.0
+    _, tangent = jax.jvp(dense.spectral_norm, (jnp.asarray(X),), (jnp.ones(shape),))
+    assert np.isnan(float(tangent))
+    assert np.all(np.isnan(np.asarray(jax.grad(dense.spectral_norm)(jnp.asarray(X)))))
+
+
 @pytest.mark.parametrize("m,n", [(6, 6), (9, 6), (12, 6), (20, 6)])
 def test_householder_qr_matches_numpy(m, n):
     rng = np.random.default_rng(m)

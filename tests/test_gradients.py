@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from jaxgrasp.lp import HiGHS, IPM, PDHG
-from jaxgrasp.lp.value import optimal_value
+from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
 from jaxgrasp.program import build_program
-from jaxgrasp.sensitivity import rho_star
+from jaxgrasp.lp.solution import LPStatus
+from jaxgrasp.sensitivity import rho_star, rho_star_with_status
 from jaxgrasp.solve import solve
-from jaxgrasp.types import LP
+from jaxgrasp.types import LP, Status
 
 from conftest import infeasible_lps, random_problem
 
@@ -132,3 +133,55 @@ def test_lp_value_and_gradient_are_nan_without_an_optimum(solver):
     np.testing.assert_allclose(values[0], 1.5, rtol=1e-8)
     np.testing.assert_allclose(grads[0], [1.0, 0.5], rtol=1e-7)
     assert np.isnan(float(values[1])) and np.all(np.isnan(np.asarray(grads[1])))
+
+
+def status_cases():
+    """One grasp of each status; the NaN sits off every contact's chain, so the
+    LP never reads it (its solver answers OPTIMAL), but the input is invalid."""
+    good = random_problem(101, p_max=0.002)
+    jacobian_dq = good.contacts.jacobian_dq.at[0, 0, 5, 5].set(jnp.nan)  # contact 0: joints 0-2
+    return {
+        Status.CANNOT_GRASP: good,
+        Status.GRASPABLE: random_problem(102, p_max=0.001, load=0.2),
+        Status.INVALID_INPUT: good.replace(contacts=good.contacts.replace(jacobian_dq=jacobian_dq)),
+        # P_max above the object's radius of curvature x 2: no margins (invalid).
+        "p_max": good.replace(p_max_object=jnp.asarray(0.09)),
+        Status.FRICTION_INFEASIBLE: good.replace(mu_s=jnp.asarray(0.01)),  # mu_eq <= 0 (19)
+        "lp infeasible": good.replace(p_max_object=jnp.asarray(0.076)),  # mu_eq > 0, LP infeasible
+    }
+
+
+@pytest.mark.parametrize("solver", [IPM(), HiGHS()], ids=["ipm", "highs"])
+def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
+    """Statuses and rho* as `solve` gives them (HiGHS, phase 1), in one vmapped
+    jit of value_and_grad; the unsolved lanes have NaN gradients, and the solved
+    lanes' gradients equal those of each grasp alone."""
+    cases = status_cases()
+    problems = list(cases.values())
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *problems)
+    reference = solve(batch)
+    assert list(cases)[:2] == reference.statuses[:2]
+    assert reference.statuses[2:] == [Status.INVALID_INPUT, Status.INVALID_INPUT,
+                                      Status.FRICTION_INFEASIBLE, Status.FRICTION_INFEASIBLE]
+    # The NaN the LP never reads: its LP alone has an optimum.
+    lp = build_program(cases[Status.INVALID_INPUT]).lp
+    assert int(optimal_value_and_status(lp, solver)[1]) == LPStatus.OPTIMAL
+
+    def rho_of_positions(position, problem):
+        return rho_star_with_status(
+            problem.replace(contacts=problem.contacts.replace(position=position)), solver)
+
+    (rho, status), grad = jax.jit(jax.vmap(jax.value_and_grad(rho_of_positions, has_aux=True)))(
+        batch.contacts.position, batch)
+    np.testing.assert_array_equal(np.asarray(status), np.asarray(reference.status))
+    solved = np.isin(np.asarray(status), [Status.GRASPABLE, Status.CANNOT_GRASP])
+    np.testing.assert_allclose(np.asarray(rho)[solved], np.asarray(reference.rho)[solved],
+                               rtol=1e-8)
+    assert np.all(np.isnan(np.asarray(rho)[~solved]))
+    assert np.all(np.isnan(np.asarray(grad)[~solved]))
+    for i in np.flatnonzero(solved):
+        alone = jax.grad(lambda pos: rho_star(problems[i].replace(
+            contacts=problems[i].contacts.replace(position=pos)), solver))(
+            problems[i].contacts.position)
+        assert np.all(np.isfinite(np.asarray(alone)))
+        np.testing.assert_allclose(np.asarray(grad[i]), np.asarray(alone), rtol=1e-9, atol=1e-12)

@@ -46,7 +46,8 @@ def _optimal(solution: LPSolution):
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _value(solver, c, A, b):
-    return _optimal(_solve(solver, LP(c=c, A=A, b=b)))[1]
+    solution = _solve(solver, LP(c=c, A=A, b=b))
+    return _optimal(solution)[1], solution.status.astype(jnp.int32)
 
 
 @_value.defjvp
@@ -60,13 +61,26 @@ def _value_jvp(solver, primals, tangents):
     # so that the tangent stays linear and reverse mode gives NaN too.
     x = jax.lax.stop_gradient(jnp.where(optimal, solution.x, jnp.nan))
     y = jax.lax.stop_gradient(jnp.where(optimal, solution.y, jnp.nan))
-    return value, dc @ x + y @ (dA @ x) - y @ db
+    status = solution.status.astype(jnp.int32)
+    return ((value, status),
+            (dc @ x + y @ (dA @ x) - y @ db, np.zeros(status.shape, jax.dtypes.float0)))
+
+
+def optimal_value_and_status(lp: LP, solver):
+    """(min c.x s.t. A x <= b, the solver's LPStatus as int32) for one LP.
+
+    The value is differentiable in (c, A, b) (envelope theorem) and NaN, value
+    and derivative, where the status is not OPTIMAL; the status is an integer
+    output (no derivative), for `jax.value_and_grad(..., has_aux=True)`.
+    Batch with jax.vmap.
+    """
+    return _value(solver, lp.c, lp.A, lp.b)
 
 
 def optimal_value(lp: LP, solver):
     """min c.x s.t. A x <= b for one LP, differentiable in (c, A, b) (envelope theorem).
 
-    NaN, value and derivative, where the solver's status is not OPTIMAL. Batch
-    with jax.vmap.
+    NaN, value and derivative, where the solver's status is not OPTIMAL
+    (`optimal_value_and_status` says which). Batch with jax.vmap.
     """
-    return _value(solver, lp.c, lp.A, lp.b)
+    return optimal_value_and_status(lp, solver)[0]
