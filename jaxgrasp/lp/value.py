@@ -4,8 +4,10 @@ By the envelope theorem, at a solution x*, y* (unique, strictly
 complementary) of min c.x s.t. A x <= b, the value v = c.x* has
 dv = dc . x* + y* . (dA x* - db); the solver's iterations are never
 differentiated. `optimal_value` carries this as a custom JVP, so jax.jvp,
-jax.grad and jax.vmap all work; the solver must be pure JAX (`IPM`, `PDHG`:
-their `solve_lane`) or is called through `jax.pure_callback` (`HiGHS`).
+jax.grad and jax.vmap all work (`optimal_value_and_status` also returns the
+solver's LPStatus, an integer output without a derivative); the solver must
+be pure JAX (`IPM`, `PDHG`: their `solve_lane`) or is called through
+`jax.pure_callback` (`HiGHS`).
 """
 
 from __future__ import annotations
