@@ -81,7 +81,23 @@ def format_solution(label: str, record: dict) -> str:
     if record["desired_posture_offset"] is not None:
         lines.append("desired posture offset K^-1 J^T E gamma* (30) [rad]: "
                      + " ".join(f"{d:.5f}" for d in record["desired_posture_offset"]))
+    if "sensitivity" in record:
+        lines += format_sensitivity(record["sensitivity"])
     return "\n".join(lines)
+
+
+def format_sensitivity(sens: dict | None) -> list[str]:
+    """Readable lines of a record's "sensitivity" entry (`sensitivity_record`)."""
+    if sens is None:
+        return ["sensitivity: not available (the gradient's solve gave another status)"]
+    lines = ["sensitivity (envelope theorem; one-sided where the LP is degenerate):",
+             f"  d rho*/d P°max = {sens['p_max_object']:.6g} 1/m,"
+             f"  d rho*/d P^F_max = {sens['p_max_finger']:.6g} 1/m",
+             f"  d rho*/d mu_s = {sens['mu_s']:.6g},  d rho*/d mu_m = {sens['mu_m']:.6g} 1/m",
+             "  d rho*/d tau_max [1/(N m)]: " + " ".join(f"{v:.4g}" for v in sens["tau_max"])]
+    for i, row in enumerate(sens["position"]):
+        lines.append(f"  d rho*/d position C{i + 1} [1/m]: " + " ".join(f"{v:.4g}" for v in row))
+    return lines
 
 
 def shape_key(problem):
@@ -91,11 +107,33 @@ def shape_key(problem):
             c.num_contacts, c.num_joints, problem.rews.shape[0], problem.stiffness is None)
 
 
-def solve_all(problems, solver):
-    """Solve a list of GraspProblems, batching those of one shape; records in input order."""
+SENSITIVITY_FIELDS = ("p_max_object", "p_max_finger", "mu_s", "mu_m", "rews", "tau_max",
+                      "position")
+
+
+def sensitivity_record(sens, status) -> dict | None:
+    """JSON-ready d rho*/d(data) of one grasp (`sensitivity.Sensitivity`), or
+    None where `solve`'s status has no rho* or the gradient's own status differs."""
+    import numpy as np
+
+    from .types import Status
+
+    solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
+    if not solved or int(sens.status) != int(status):
+        return None
+    # + 0.0: no "-0.0" in the records.
+    return {name: (np.asarray(getattr(sens, name)) + 0.0).tolist() for name in SENSITIVITY_FIELDS}
+
+
+def solve_all(problems, solver, sensitivities=False):
+    """Solve a list of GraspProblems, batching those of one shape; records in
+    input order, with a "sensitivity" entry each if `sensitivities`."""
+    import functools
+
     import jax
     import jax.numpy as jnp
 
+    from .sensitivity import sensitivity
     from .solve import solve
 
     records = [None] * len(problems)
@@ -105,8 +143,13 @@ def solve_all(problems, solver):
     for members in groups.values():
         batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[problems[i] for i in members])
         solution = solve(batch, solver=solver)
+        if sensitivities:
+            sens = jax.vmap(functools.partial(sensitivity, solver=solver))(batch)
         for k, i in enumerate(members):
             records[i] = solution[k].to_dict()
+            if sensitivities:
+                records[i]["sensitivity"] = sensitivity_record(
+                    jax.tree_util.tree_map(lambda a: a[k], sens), solution.statuses[k])
     return records
 
 
@@ -129,7 +172,8 @@ def cmd_solve(args) -> int:
         except CaseError as e:
             entries.append((label, line, f"{label}: {e}"))
     valid = [i for i, e in enumerate(entries) if not isinstance(e[2], str)]
-    records = dict(zip(valid, solve_all([entries[i][2] for i in valid], solver)))
+    records = dict(zip(valid, solve_all([entries[i][2] for i in valid], solver,
+                                        sensitivities=args.sensitivity)))
     for i, (label, line, item) in enumerate(entries):
         if isinstance(item, str):
             if args.json:
@@ -745,6 +789,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON (one object per case)")
     p.add_argument("--solver", default="highs",
                    help="LP solver: highs (default, float64 reference), pdhg, ipm")
+    p.add_argument("--sensitivity", action="store_true",
+                   help="also d rho*/d(P_max, mu, REWS, tau_max, contact positions) "
+                   "(envelope theorem; one more LP solve per case)")
     p.set_defaults(func=cmd_solve)
     p = sub.add_parser("table2", help="reproduce the paper's Table II (on a stand-in hand)")
     p.add_argument("--json", action="store_true", help="print JSON")

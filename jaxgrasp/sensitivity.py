@@ -8,6 +8,9 @@ unique primal and dual solution; NaN, value and gradient, where the grasp has
 no rho*: `rho_star_with_status` also returns the grasp's Status, the same as
 `solve.solve` gives it except that no phase-1 LP is run (a lane the solver did
 not finish stays not_converged, where `solve` may find it friction-infeasible).
+`sensitivity(problem)` gathers the derivatives a user reads: d rho* / d P°max,
+P^F_max, mu_s, mu_m, the REWS vertices, tau_max and the contact positions
+(rho* is homogeneous of degree 1 in the REWS, so d rho* / d(load scale) = rho*).
 """
 
 import jax
@@ -17,7 +20,7 @@ from .lp import IPM
 from .lp.value import optimal_value_and_status
 from .program import build_program
 from .solve import grasp_status
-from .types import GraspProblem, Status
+from .types import Array, GraspProblem, Status, pytree_dataclass
 
 
 def rho_star_with_status(problem: GraspProblem, solver=None):
@@ -44,3 +47,42 @@ def rho_star(problem: GraspProblem, solver=None):
     """rho* of one grasp (vmap for a batch); differentiable in every array of
     `problem`; NaN where `rho_star_with_status` gives no solved status."""
     return rho_star_with_status(problem, solver)[0]
+
+
+@pytree_dataclass
+class Sensitivity:
+    """rho*, its status and d rho* / d(data) of one grasp (vmap for a batch).
+
+    Every derivative is NaN unless status is graspable or cannot_grasp. Where
+    the LP (29) is degenerate (a mirror-symmetric grasp), rho* has a kink and
+    these are one of its one-sided (sub)gradients (README, Gradients).
+    """
+
+    rho: Array  # ()
+    status: Array  # () int32 Status
+    p_max_object: Array  # () d rho* / d P°max [1/m]
+    p_max_finger: Array  # () d rho* / d P^F_max [1/m]
+    mu_s: Array  # ()
+    mu_m: Array  # () [1/m]; 0 for FPC
+    rews: Array  # (nv, 6) d rho* / d w_vl: nonzero on the vertices that bind
+    tau_max: Array  # (nq,) [1/(N m)]
+    position: Array  # (nc, 3) d rho* / d contact positions [1/m]
+
+
+def sensitivity(problem: GraspProblem, solver=None) -> Sensitivity:
+    """rho* of (29) / (6) and its derivatives in the problem's scalar data, the
+    REWS vertices, the torque limits and the contact positions, from one LP solve
+    (`rho_star_with_status`: envelope theorem, reverse mode)."""
+    data = {"p_max_object": problem.p_max_object, "p_max_finger": problem.p_max_finger,
+            "mu_s": problem.mu_s, "mu_m": problem.mu_m,
+            "rews": problem.rews, "tau_max": problem.tau_max,
+            "position": problem.contacts.position}
+
+    def rho_of(values):
+        values = dict(values)
+        position = values.pop("position")
+        moved = problem.replace(contacts=problem.contacts.replace(position=position), **values)
+        return rho_star_with_status(moved, solver)
+
+    (rho, status), grads = jax.value_and_grad(rho_of, has_aux=True)(data)
+    return Sensitivity(rho=rho, status=status, **grads)

@@ -100,3 +100,33 @@ def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
         assert ours["status"] == ref["status"]
         if ref["rho"] is not None:
             assert ours["rho"] == pytest.approx(ref["rho"], rel=1e-7)
+
+
+def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
+    """--sensitivity: each solved case's record carries d rho*/d(data) equal to
+    `sensitivity.sensitivity` of the parsed case; an unsolved case gets null."""
+    import numpy as np
+    from conftest import random_problem
+    from jaxgrasp.case import parse_case, problem_to_case
+    from jaxgrasp.lp import HiGHS
+    from jaxgrasp.sensitivity import sensitivity
+
+    solved = problem_to_case(random_problem(101, p_max=0.002))
+    infeasible = dict(solved, mu_s=0.01)  # mu_eq <= 0 (19)
+    path = tmp_path / "two.jsonl"
+    path.write_text(json.dumps(solved) + "\n" + json.dumps(infeasible) + "\n")
+    assert main(["solve", str(path), "--json", "--sensitivity"]) == 0
+    first, second = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
+    assert first["status"] == "cannot_grasp" and second["status"] == "friction_infeasible"
+    assert second["sensitivity"] is None
+    expected = sensitivity(parse_case(solved), HiGHS())
+    assert set(first["sensitivity"]) == {"p_max_object", "p_max_finger", "mu_s", "mu_m",
+                                         "rews", "tau_max", "position"}
+    for name, value in first["sensitivity"].items():
+        np.testing.assert_allclose(value, np.asarray(getattr(expected, name)), rtol=1e-12,
+                                   atol=1e-15, err_msg=name)
+    assert main(["solve", str(path), "--sensitivity"]) == 0
+    out = capsys.readouterr().out
+    assert f"d rho*/d P°max = {float(expected.p_max_object):.6g} 1/m" in out
+    assert main(["solve", str(path), "--json"]) == 0  # without the flag: no entry
+    assert all("sensitivity" not in json.loads(r) for r in capsys.readouterr().out.splitlines())

@@ -10,7 +10,7 @@ from jaxgrasp.lp import HiGHS, IPM, PDHG
 from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
 from jaxgrasp.program import build_program
 from jaxgrasp.lp.solution import LPStatus
-from jaxgrasp.sensitivity import rho_star, rho_star_with_status
+from jaxgrasp.sensitivity import rho_star, rho_star_with_status, sensitivity
 from jaxgrasp.solve import solve
 from jaxgrasp.types import LP, Status
 
@@ -185,3 +185,33 @@ def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
             problems[i].contacts.position)
         assert np.all(np.isfinite(np.asarray(alone)))
         np.testing.assert_allclose(np.asarray(grad[i]), np.asarray(alone), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("problem", CASES)
+def test_sensitivity_matches_central_differences_of_highs(problem):
+    """Each field of `sensitivity` against central differences of HiGHS-solved
+    rho* (arrays along a random direction), with HiGHS and the IPM inside."""
+    got = {type(s).__name__: sensitivity(problem, s) for s in (HiGHS(), IPM())}
+    assert int(got["HiGHS"].status) == int(solve(problem).status)
+    np.testing.assert_allclose(float(got["HiGHS"].rho), highs_rho(problem), rtol=1e-10)
+    fields = {name: FIELDS[name] for name in ("p_max_object", "p_max_finger", "mu_s", "rews",
+                                              "tau_max", "position")}
+    fields["mu_m"] = (lambda p: p.mu_m, lambda p, v: p.replace(mu_m=v), 1e-8)
+    rng = np.random.default_rng(0)
+    for name, (get, put, step) in fields.items():
+        value = np.asarray(get(problem), float)
+        direction = rng.normal(size=value.shape)
+        fd = (highs_rho(put(problem, jnp.asarray(value + step * direction)))
+              - highs_rho(put(problem, jnp.asarray(value - step * direction)))) / (2 * step)
+        for solver, sens in got.items():
+            grad = np.asarray(getattr(sens, name))
+            assert grad.shape == value.shape, name
+            np.testing.assert_allclose(np.sum(grad * direction), fd, rtol=1e-5, atol=1e-6,
+                                       err_msg=f"{name} ({solver})")
+    if problem.model.value == "fpc":
+        assert float(got["HiGHS"].mu_m) == 0.0  # mu_m is not in the FPC LP
+    # rho* is homogeneous of degree 1 in the REWS (scaling every vertex scales
+    # rho*): Euler's identity sum(w_vl . d rho*/d w_vl) = rho*.
+    for sens in got.values():
+        np.testing.assert_allclose(float(jnp.sum(sens.rews * problem.rews)), float(sens.rho),
+                                   rtol=1e-10)
