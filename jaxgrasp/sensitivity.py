@@ -28,8 +28,9 @@ def rho_star_with_status(problem: GraspProblem, solver=None):
 
     rho* is differentiable in every array of `problem` and NaN, with a NaN
     gradient, unless status is graspable or cannot_grasp; status is an int32
-    `types.Status`, an auxiliary output: use
-    `jax.value_and_grad(lambda p: rho_star_with_status(p), has_aux=True)`.
+    `types.Status`, an auxiliary output: use `jax.value_and_grad(f,
+    has_aux=True)` with f a function of the float arrays to differentiate
+    (the problem also holds integer leaves, which grad refuses).
     Invalid inputs (`program.validity`) and mu_eq <= 0 (19) are NaN whatever
     the LP solver returns for them.
     """
