@@ -104,10 +104,17 @@ def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
 
 def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
     """--sensitivity: each solved case's record carries d rho*/d(data) equal to
-    `sensitivity.sensitivity` of the parsed case; an unsolved case gets null."""
+    `sensitivity.sensitivity` of the parsed case; an unsolved case gets null;
+    the summary prints it. (The values themselves are checked against central
+    differences in tests/test_gradients.py.)"""
+    import functools
+
+    import jax
+    import jax.numpy as jnp
     import numpy as np
     from conftest import random_problem
     from jaxgrasp.case import parse_case, problem_to_case
+    from jaxgrasp.cli import format_solution
     from jaxgrasp.lp import HiGHS
     from jaxgrasp.sensitivity import sensitivity
 
@@ -119,14 +126,16 @@ def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
     first, second = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
     assert first["status"] == "cannot_grasp" and second["status"] == "friction_infeasible"
     assert second["sensitivity"] is None
-    expected = sensitivity(parse_case(solved), HiGHS())
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
+                                   *[parse_case(c) for c in (solved, infeasible)])
+    expected = jax.vmap(functools.partial(sensitivity, solver=HiGHS()))(batch)
     assert set(first["sensitivity"]) == {"p_max_object", "p_max_finger", "mu_s", "mu_m",
                                          "rews", "tau_max", "position"}
     for name, value in first["sensitivity"].items():
-        np.testing.assert_allclose(value, np.asarray(getattr(expected, name)), rtol=1e-12,
+        np.testing.assert_allclose(value, np.asarray(getattr(expected, name))[0], rtol=1e-12,
                                    atol=1e-15, err_msg=name)
-    assert main(["solve", str(path), "--sensitivity"]) == 0
-    out = capsys.readouterr().out
-    assert f"d rho*/d P°max = {float(expected.p_max_object):.6g} 1/m" in out
+    assert np.isnan(float(expected.p_max_object[1]))
+    summary = format_solution("two.jsonl:1", first)
+    assert f"d rho*/d P°max = {float(expected.p_max_object[0]):.6g} 1/m" in summary
     assert main(["solve", str(path), "--json"]) == 0  # without the flag: no entry
     assert all("sensitivity" not in json.loads(r) for r in capsys.readouterr().out.splitlines())
