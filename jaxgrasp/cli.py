@@ -107,22 +107,19 @@ def shape_key(problem):
             c.num_contacts, c.num_joints, problem.rews.shape[0], problem.stiffness is None)
 
 
-SENSITIVITY_FIELDS = ("p_max_object", "p_max_finger", "mu_s", "mu_m", "rews", "tau_max",
-                      "position")
-
-
 def sensitivity_record(sens, status) -> dict | None:
     """JSON-ready d rho*/d(data) of one grasp (`sensitivity.Sensitivity`), or
     None where `solve`'s status has no rho* or the gradient's own status differs."""
     import numpy as np
 
+    from .sensitivity import derivative_fields
     from .types import Status
 
     solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
     if not solved or int(sens.status) != int(status):
         return None
     # + 0.0: no "-0.0" in the records.
-    return {name: (np.asarray(getattr(sens, name)) + 0.0).tolist() for name in SENSITIVITY_FIELDS}
+    return {name: (np.asarray(getattr(sens, name)) + 0.0).tolist() for name in derivative_fields()}
 
 
 def solve_all(problems, solver, sensitivities=False):

@@ -13,6 +13,8 @@ P^F_max, mu_s, mu_m, the REWS vertices, tau_max and the contact positions
 (rho* is homogeneous of degree 1 in the REWS, so d rho* / d(load scale) = rho*).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -87,3 +89,8 @@ def sensitivity(problem: GraspProblem, solver=None) -> Sensitivity:
 
     (rho, status), grads = jax.value_and_grad(rho_of, has_aux=True)(data)
     return Sensitivity(rho=rho, status=status, **grads)
+
+
+def derivative_fields() -> tuple[str, ...]:
+    """The names of `Sensitivity`'s derivatives (every field but rho and status)."""
+    return tuple(f.name for f in dataclasses.fields(Sensitivity) if f.name not in ("rho", "status"))

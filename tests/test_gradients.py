@@ -167,9 +167,10 @@ def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
     lp = build_program(cases[Status.INVALID_INPUT]).lp
     assert int(optimal_value_and_status(lp, solver)[1]) == LPStatus.OPTIMAL
 
+    put_position = FIELDS["position"][1]
+
     def rho_of_positions(position, problem):
-        return rho_star_with_status(
-            problem.replace(contacts=problem.contacts.replace(position=position)), solver)
+        return rho_star_with_status(put_position(problem, position), solver)
 
     (rho, status), grad = jax.jit(jax.vmap(jax.value_and_grad(rho_of_positions, has_aux=True)))(
         batch.contacts.position, batch)
@@ -180,8 +181,7 @@ def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
     assert np.all(np.isnan(np.asarray(rho)[~solved]))
     assert np.all(np.isnan(np.asarray(grad)[~solved]))
     for i in np.flatnonzero(solved):
-        alone = jax.grad(lambda pos: rho_star(problems[i].replace(
-            contacts=problems[i].contacts.replace(position=pos)), solver))(
+        alone = jax.grad(lambda pos: rho_star(put_position(problems[i], pos), solver))(
             problems[i].contacts.position)
         assert np.all(np.isfinite(np.asarray(alone)))
         np.testing.assert_allclose(np.asarray(grad[i]), np.asarray(alone), rtol=1e-9, atol=1e-12)
