@@ -2,7 +2,7 @@
 
     python experiments/bench_pipeline.py [--sizes 1000 10000 100000 1000000]
         [--cases fpc3 fpc4 soft3] [--chunk 262144] [--highs-sample 256]
-        [--mpax-max 100000] [--skip-mpax] [--solvers LABEL ...] [--tag ""]
+        [--mpax-max 100000] [--skip-mpax] [--skip-before] [--solvers LABEL ...] [--tag ""]
 
 Postures: candidate grasps of the stand-in hand whose LP (29) is solvable
 (`candidates.generate`: 3 fingers thumb/index/middle on the Table II cylinder,
@@ -291,24 +291,27 @@ def run_case(name, hand, sizes, args, rows, save, device):
         q_sub = jnp.asarray(q[:chunk])
         _, t = timed(jacobian_dq, q_sub)
         row["stages_s"]["contacts: dJ/dq (closed form)"] = t * size / len(q_sub)
-        _, t = timed(jacobian_dq_ad, q_sub)
-        row["stages_s"]["contacts: dJ/dq by forward-mode AD (before)"] = t * size / len(q_sub)
+        if not args.skip_before:
+            _, t = timed(jacobian_dq_ad, q_sub)
+            row["stages_s"]["contacts: dJ/dq by forward-mode AD (before)"] = t * size / len(q_sub)
         problem = problem_of(c)
         sub = jax.tree_util.tree_map(lambda a: a[:chunk], problem)
         _, t = timed(ge, sub)
         row["stages_s"]["G, E"] = t * size / chunk
-        _, t = timed(ge_svd, sub)
-        row["stages_s"]["G, E by three SVDs (before grasp.factor)"] = t * size / chunk
+        if not args.skip_before:
+            _, t = timed(ge_svd, sub)
+            row["stages_s"]["G, E by three SVDs (before grasp.factor)"] = t * size / chunk
         _, t = timed(margin, sub)
         row["stages_s"]["margins (with G+)"] = t * size / chunk
         _, t = timed(jacobian_margin, sub)
         row["stages_s"]["margins: Jacobian part (26)"] = t * size / chunk
-        _, t = timed(jacobian_margin_all, sub)
-        row["stages_s"]["margins: Jacobian part (26), every joint (before Contacts.chain)"] = (
-            t * size / chunk)
-        _, t = timed(jacobian_margin_library, sub)
-        row["stages_s"]["margins: Jacobian part (26), library pinv (before "
-                        "dense.pseudo_inverse)"] = t * size / chunk
+        if not args.skip_before:
+            _, t = timed(jacobian_margin_all, sub)
+            row["stages_s"]["margins: Jacobian part (26), every joint (before Contacts.chain)"] = (
+                t * size / chunk)
+            _, t = timed(jacobian_margin_library, sub)
+            row["stages_s"]["margins: Jacobian part (26), library pinv (before "
+                            "dense.pseudo_inverse)"] = t * size / chunk
         lp, row["stages_s"]["LP (with G, E, margins)"] = chunked(lp_of, c, chunk)
         row["lp_shape"] = list(lp.A.shape[1:])
         sample = min(size, args.highs_sample)
@@ -344,10 +347,11 @@ def run_case(name, hand, sizes, args, rows, save, device):
         grad_q = q[:min(chunk, args.gradient_max)]
         _, t = timed(gradient, jnp.asarray(grad_q))
         row["stages_s"]["gradient d rho/dq (IPM, per posture x B)"] = t * size / len(grad_q)
-        with _plain_spectral_norm():
-            _, t = timed(gradient_plain_norm, jnp.asarray(grad_q))
-        row["stages_s"]["gradient d rho/dq, norms differentiated through Jacobi (before)"] = (
-            t * size / len(grad_q))
+        if not args.skip_before:
+            with _plain_spectral_norm():
+                _, t = timed(gradient_plain_norm, jnp.asarray(grad_q))
+            row["stages_s"]["gradient d rho/dq, norms differentiated through Jacobi (before)"] = (
+                t * size / len(grad_q))
         # End to end: the fastest solver at the accuracy target (on HiGHS's sample)
         # that leaves no more lanes unconverged in the whole batch than the IPM.
         reference_unconverged = next(s["lanes_not_converged"] for s in row["solvers"]
@@ -510,6 +514,8 @@ def main():
     parser.add_argument("--noise", type=float, default=0.001,
                         help="posture noise per joint [rad] around the base candidates")
     parser.add_argument("--skip-mpax", action="store_true")
+    parser.add_argument("--skip-before", action="store_true",
+                        help="time only the current stages, not the '(before)' variants beside them")
     parser.add_argument("--solvers", nargs="+", default=[label for label, _ in SOLVERS],
                         choices=[label for label, _ in SOLVERS], metavar="LABEL",
                         help="batched solvers to race (default all: "
