@@ -84,7 +84,10 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
     model = ContactModel(model)
     idx = np.asarray(fingers)
     rot, shift = hand_to_object(hand_pose, object_pose)
-    all_centers = hand_lib.tip_centers(hand, q) @ rot.T + shift          # object frame
+    # One forward kinematics for every consumer below: each traced copy would
+    # get a reverse pass of its own (XLA merges forward copies, not those).
+    data = hand_lib.kinematics(hand, q)
+    all_centers = hand_lib.tip_centers_at(hand, data) @ rot.T + shift     # object frame
     centers, radius = all_centers[idx], hand.tip_radius[idx]
     surface = jax.vmap(lambda c: objects.closest_point(obj, c))(centers)
     outward = surface.normal
@@ -92,10 +95,11 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
     tip_point_obj = centers - radius[:, None] * outward
     # Body-fixed contact points (other fingertips: their centres, unused).
     tip_point_hand = (all_centers.at[idx].set(tip_point_obj) - shift) @ rot
-    local = hand_lib.world_to_local(hand, q, tip_point_hand)
-    jacp, jacr = hand_lib.point_jacobians(hand, q, local)
-    jacp = jnp.einsum("ab,fbk->fak", rot, jacp)[idx]
-    jac_dq = jnp.einsum("ab,fbkl->fakl", rot, hand_lib.point_jacobian_dq(hand, q, local))[idx]
+    local = hand_lib.world_to_local_at(hand, data, tip_point_hand)
+    jacp_hand, jacr = hand_lib.point_jacobians_at(hand, data, local)
+    jacp = jnp.einsum("ab,fbk->fak", rot, jacp_hand)[idx]
+    jac_dq = jnp.einsum("ab,fbkl->fakl", rot,
+                        hand_lib.point_jacobian_dq_at(hand, data, jacp_hand))[idx]
     normal = -outward
     if model is ContactModel.SOFT:
         spin = jnp.einsum("ca,ab,cbk->ck", normal, rot, jacr[idx])[:, None, :]

@@ -347,17 +347,30 @@ def body_point(data: mjx.Data, body: int, local_point):
     return data.xpos[body] + data.xmat[body] @ local_point
 
 
-def tip_centers(hand: Hand, q):
-    """(nf, 3) world positions of the fingertip sphere centres at posture q."""
-    data = kinematics(hand, q)
+def tip_centers_at(hand: Hand, data: mjx.Data):
+    """(nf, 3) world positions of the fingertip sphere centres, from `kinematics`."""
     return jnp.stack([body_point(data, b, hand.tip_center[i])
                       for i, b in enumerate(hand.tip_body)])
+
+
+def tip_centers(hand: Hand, q):
+    """(nf, 3) world positions of the fingertip sphere centres at posture q."""
+    return tip_centers_at(hand, kinematics(hand, q))
 
 
 def tip_rotations(hand: Hand, q):
     """(nf, 3, 3) world orientations of the fingertip bodies."""
     data = kinematics(hand, q)
     return jnp.stack([data.xmat[b] for b in hand.tip_body])
+
+
+def point_jacobians_at(hand: Hand, data: mjx.Data, local_points):
+    """`point_jacobians` from the posture's `kinematics`."""
+    rows = [mjx.jac(hand.model, data, body_point(data, b, local_points[i]), b)
+            for i, b in enumerate(hand.tip_body)]
+    jacp = jnp.stack([r[0].T for r in rows])
+    jacr = jnp.stack([r[1].T for r in rows])
+    return jacp, jacr
 
 
 def point_jacobians(hand: Hand, q, local_points):
@@ -367,32 +380,16 @@ def point_jacobians(hand: Hand, q, local_points):
     translational rows are d(point)/dq (mj_jac's jacp); the rotational rows are
     the body's angular velocity per joint velocity (jacr).
     """
-    data = kinematics(hand, q)
-    rows = [mjx.jac(hand.model, data, body_point(data, b, local_points[i]), b)
-            for i, b in enumerate(hand.tip_body)]
-    jacp = jnp.stack([r[0].T for r in rows])
-    jacr = jnp.stack([r[1].T for r in rows])
-    return jacp, jacr
+    return point_jacobians_at(hand, kinematics(hand, q), local_points)
 
 
-def point_jacobian_dq(hand: Hand, q, local_points):
-    """(nf, 3, nq, nq) d jacp[f, a, k] / d q_l of body-fixed points, in closed form.
-
-    On one chain the dofs are numbered root to tip, so joint l either moves
-    joint k (l <= k) or is moved by it (l > k). A hinge l <= k turns the whole
-    subchain beyond it, column J_k included, about its axis a_l: dJ_k/dq_l =
-    a_l x J_k (0 for a slide l, which only translates it). For l > k, joint
-    k's axis and anchor stay put while the point moves by J_l: dJ_k/dq_l =
-    a_k x J_l for a hinge k (0 for a slide k, whose column is its axis). Joints
-    off the finger's chain give 0. Equal to forward-mode AD through MJX's
-    kinematics (tested) at a fraction of its cost.
-    """
+def point_jacobian_dq_at(hand: Hand, data: mjx.Data, jacp):
+    """`point_jacobian_dq` from the posture's `kinematics` and the points'
+    translational Jacobians jacp (nf, 3, nq) (`point_jacobians_at`)."""
     mj = hand.mj
     dof_joint = np.argsort(mj.jnt_qposadr)  # joint id of each dof (nq == nv)
     hinge = (mj.jnt_type[dof_joint] == mujoco.mjtJoint.mjJNT_HINGE).astype(float)
-    data = kinematics(hand, q)
     axis = data.xaxis[dof_joint]  # (nq, 3), world frame
-    jacp = point_jacobians(hand, q, local_points)[0]  # (nf, 3, nq)
     nq = len(dof_joint)
     before = np.arange(nq)[None, :] <= np.arange(nq)[:, None]  # [k, l]: l <= k
     columns = jnp.swapaxes(jacp, 1, 2)  # (nf, nq, 3): J_k as rows
@@ -408,8 +405,28 @@ def point_jacobian_dq(hand: Hand, q, local_points):
     return jnp.moveaxis(d, -1, 1)  # (nf, 3, nq, nq): [f, a, k, l]
 
 
-def world_to_local(hand: Hand, q, points):
-    """Body-frame coordinates (nf, 3) of world points (nf, 3), one per fingertip body."""
+def point_jacobian_dq(hand: Hand, q, local_points):
+    """(nf, 3, nq, nq) d jacp[f, a, k] / d q_l of body-fixed points, in closed form.
+
+    On one chain the dofs are numbered root to tip, so joint l either moves
+    joint k (l <= k) or is moved by it (l > k). A hinge l <= k turns the whole
+    subchain beyond it, column J_k included, about its axis a_l: dJ_k/dq_l =
+    a_l x J_k (0 for a slide l, which only translates it). For l > k, joint
+    k's axis and anchor stay put while the point moves by J_l: dJ_k/dq_l =
+    a_k x J_l for a hinge k (0 for a slide k, whose column is its axis). Joints
+    off the finger's chain give 0. Equal to forward-mode AD through MJX's
+    kinematics (tested) at a fraction of its cost.
+    """
     data = kinematics(hand, q)
+    return point_jacobian_dq_at(hand, data, point_jacobians_at(hand, data, local_points)[0])
+
+
+def world_to_local_at(hand: Hand, data: mjx.Data, points):
+    """`world_to_local` from the posture's `kinematics`."""
     return jnp.stack([data.xmat[b].T @ (points[i] - data.xpos[b])
                       for i, b in enumerate(hand.tip_body)])
+
+
+def world_to_local(hand: Hand, q, points):
+    """Body-frame coordinates (nf, 3) of world points (nf, 3), one per fingertip body."""
+    return world_to_local_at(hand, kinematics(hand, q), points)
