@@ -81,12 +81,22 @@ def posture_contacts(hand: hand_lib.Hand, q, obj, fingers: tuple, model: Contact
                      hand_pose: Pose = IDENTITY, object_pose: Pose = IDENTITY) -> PostureContacts:
     """Contacts of fingertips `fingers` (static tuple of fingertip indices) at posture q
     (jitted; vmap over q and the poses for a batch)."""
+    return posture_contacts_at(hand, hand_lib.kinematics(hand, q), obj, fingers, model,
+                               hand_pose, object_pose)
+
+
+def posture_contacts_at(hand: hand_lib.Hand, data, obj, fingers: tuple, model: ContactModel,
+                        hand_pose: Pose = IDENTITY, object_pose: Pose = IDENTITY
+                        ) -> PostureContacts:
+    """`posture_contacts` from the posture's forward kinematics `data`
+    (hand.kinematics(hand, q)), for callers that need the kinematics for more.
+
+    Every consumer below reads this one `data`: each traced copy of the
+    kinematics would get a reverse pass of its own (XLA merges forward copies,
+    not those)."""
     model = ContactModel(model)
     idx = np.asarray(fingers)
     rot, shift = hand_to_object(hand_pose, object_pose)
-    # One forward kinematics for every consumer below: each traced copy would
-    # get a reverse pass of its own (XLA merges forward copies, not those).
-    data = hand_lib.kinematics(hand, q)
     all_centers = hand_lib.tip_centers_at(hand, data) @ rot.T + shift     # object frame
     centers, radius = all_centers[idx], hand.tip_radius[idx]
     surface = jax.vmap(lambda c: objects.closest_point(obj, c))(centers)

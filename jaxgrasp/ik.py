@@ -65,22 +65,34 @@ def solve_ik(hand: hand_lib.Hand, targets, active, q0, *, iterations: int = 60,
     def residual(q):
         return ((hand_lib.tip_centers(hand, q) - targets) * weight).reshape(-1)
 
+    def linearised(q):
+        """(r(q), dr/dq over the free joints) from one traced forward kinematics."""
+        def with_value(x):
+            r = residual(x)
+            return r, r
+
+        jac, r = jax.jacfwd(with_value, has_aux=True)(q)
+        return r, jac * free[None, :]
+
     def step(_, state):
-        q, lam = state
-        r = residual(q)
-        jac = jax.jacfwd(residual)(q) * free[None, :]
+        # The state carries r and J at q, so each iteration traces the
+        # kinematics once (at the trial point), not three times.
+        q, r, jac, lam = state
         hess = jac.T @ jac
         scale = jnp.diag(hess) + ABS_DAMPING
         dq = -jnp.linalg.solve(hess + lam * jnp.diag(scale) + jnp.diag(1.0 - free + ABS_DAMPING),
                                jac.T @ r)
         trial = jnp.clip(q + dq * free, lower, upper)
-        better = jnp.sum(residual(trial) ** 2) < jnp.sum(r**2)
+        r_trial, jac_trial = linearised(trial)
+        better = jnp.sum(r_trial ** 2) < jnp.sum(r**2)
         lam = jnp.clip(jnp.where(better, lam / 3.0, lam * 4.0), MIN_DAMPING, 1e8)
-        return (jnp.where(better, trial, q), lam)
+        return (jnp.where(better, trial, q), jnp.where(better, r_trial, r),
+                jnp.where(better, jac_trial, jac), lam)
 
     q0 = jnp.clip(jnp.asarray(q0, dtype=targets.dtype), lower, upper)
-    q, _ = jax.lax.fori_loop(0, iterations, step, (q0, jnp.asarray(damping, targets.dtype)))
-    squared = jnp.sum(residual(q).reshape(-1, 3) ** 2, axis=1)
+    q, r, _, _ = jax.lax.fori_loop(0, iterations, step,
+                                   (q0, *linearised(q0), jnp.asarray(damping, targets.dtype)))
+    squared = jnp.sum(r.reshape(-1, 3) ** 2, axis=1)
     positive = squared > 0  # a norm with a finite gradient at 0 (met targets)
     error = jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
     return IKResult(q=q, error=error, converged=jnp.all(error <= tol))

@@ -76,7 +76,12 @@ class SearchSettings:
     project_iterations: Levenberg-Marquardt iterations after each step that put
     the contacting fingertips back on the surface (0: the penalty alone);
     optimizer: an optax transform (default adam(learning_rate)); pdhg: the LP
-    solver inside the loop (pure JAX, warm-started)."""
+    solver inside the loop (pure JAX, warm-started).
+
+    The fields of TRACED_SETTINGS (target, steps, learning_rate, the weights
+    and tolerances) are traced values of the compiled loop: changing them does
+    not compile it again, while up to 256 steps share one buffer length. The
+    other fields, the grasp settings and the batch's padded size are static."""
 
     target: float = 1.0
     steps: int = 200
@@ -154,10 +159,16 @@ def clearances(hand: hand_lib.Hand, q, obj, fingers: tuple, rot, shift, link_poi
     """Signed distances [m] to the object of the watched hand geoms (other
     fingertips' spheres, capsule links sampled at `link_points` points along
     their axes), object frame; (k,) (empty when none)."""
+    return clearances_at(hand, hand_lib.kinematics(hand, q), obj, fingers, rot, shift,
+                         link_points)
+
+
+def clearances_at(hand: hand_lib.Hand, data, obj, fingers: tuple, rot, shift,
+                  link_points: int = 3):
+    """`clearances` from the posture's forward kinematics `data`."""
     ids, capsule = _link_geoms(hand, fingers)
     if ids.size == 0:
         return jnp.zeros(0)
-    data = hand_lib.kinematics(hand, q)
     mj = hand.mj
     s = np.linspace(-1.0, 1.0, link_points)
     points, radii = [], []
@@ -178,9 +189,10 @@ def lane_terms(variables, hand, obj, target: Target, object_pose, s: SearchSetti
     signed distances (nc,), clearances (k,), usable: the grasp program is valid
     and friction-feasible (19) with finite data)."""
     pose = _pose(object_pose, variables["pose"]) if "pose" in variables else object_pose
-    q = variables["q"]
-    touch = contacts_lib.posture_contacts(hand, q, obj, target.fingers,
-                                          target.settings.get("model", "fpc"), object_pose=pose)
+    data = hand_lib.kinematics(hand, variables["q"])  # once, for the contacts and clearances
+    touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
+                                             target.settings.get("model", "fpc"),
+                                             object_pose=pose)
     problem = contacts_lib.grasp_problem(touch.contacts, hand, with_stiffness=False,
                                          **target.settings)
     program = build_program(problem)
@@ -192,7 +204,7 @@ def lane_terms(variables, hand, obj, target: Target, object_pose, s: SearchSetti
     A = jnp.where(usable, A, jnp.eye(*A.shape, dtype=A.dtype))
     b = jnp.where(usable, b, jnp.ones_like(b))
     rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
-    clear = clearances(hand, q, obj, target.fingers, rot, shift, s.link_points)
+    clear = clearances_at(hand, data, obj, target.fingers, rot, shift, s.link_points)
     penalty = (s.surface_weight * jnp.sum((touch.signed_distance / MM) ** 2)
                + s.penetration_weight * jnp.sum(jax.nn.relu(s.clearance - clear) ** 2) / MM ** 2)
     return A, b, penalty, touch.signed_distance, clear, usable
@@ -284,8 +296,29 @@ class SearchResult:
         return out
 
 
-def _search_loop(hand, obj, target: Target, object_pose, s: SearchSettings, variables0):
-    """The jitted loop over all candidates (see the module docstring)."""
+# SearchSettings fields that enter the jitted loop as traced values, so that a
+# new target, step limit, learning rate, weight or tolerance runs the compiled
+# loop again instead of compiling a new one. (The history buffers' length, a
+# power of two >= steps, is static; so are the other fields.)
+TRACED_SETTINGS = ("target", "steps", "learning_rate", "contact_tol", "surface_weight",
+                   "penetration_weight", "clearance", "elastic_weight", "violation_tol")
+MIN_HISTORY = 256
+
+
+def _split_settings(settings: SearchSettings):
+    """(static settings: the traced fields set to None, history length, traced values)."""
+    static = dataclasses.replace(settings, **{k: None for k in TRACED_SETTINGS})
+    traced = {k: (jnp.asarray(int(settings.steps), jnp.int32) if k == "steps"
+                  else jnp.asarray(float(getattr(settings, k)))) for k in TRACED_SETTINGS}
+    history = max(MIN_HISTORY, 1 << (int(settings.steps) - 1).bit_length())
+    return static, history, traced
+
+
+def _search_loop(hand, obj, target: Target, object_pose, static: SearchSettings,
+                 history_length: int, traced: dict, variables0):
+    """The jitted loop over all candidates (see the module docstring); `static`,
+    `history_length` and `traced` are `_split_settings` of the settings."""
+    s = dataclasses.replace(static, **traced)
     opt = s.transform()
 
     def grad_one(v, x0, y0):
@@ -316,23 +349,29 @@ def _search_loop(hand, obj, target: Target, object_pose, s: SearchSettings, vari
             v = jax.vmap(onto_surface)(v)
         return v
 
-    variables0 = project(variables0)
-    A0 = jax.vmap(lambda v: lane_terms(v, hand, obj, target, object_pose, s)[0])(variables0)
+    def where(mask, new, old):
+        return jax.tree_util.tree_map(
+            lambda a, b: jnp.where(mask.reshape((batch,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+    # The projection is traced once, at the top of the loop body: lanes whose
+    # v is new (the start, or the last step moved them) are projected there.
+    # (Tracing it before the loop too would compile a second copy of the IK;
+    # steps >= 1, so the body runs at least once.)
+    A0 = jax.eval_shape(lambda v: jax.vmap(
+        lambda one: lane_terms(one, hand, obj, target, object_pose, s)[0])(v), variables0)
     n, m = A0.shape[-1], A0.shape[-2]
     dtype = A0.dtype
     zeros_like_v = jax.tree_util.tree_map(jnp.zeros_like, variables0)
-    carry0 = dict(v=variables0, opt=jax.vmap(opt.init)(variables0),
+    carry0 = dict(v=variables0, fresh=jnp.ones(batch, bool),
+                  opt=jax.vmap(opt.init)(variables0),
                   good=variables0, good_opt=jax.vmap(opt.init)(variables0), good_grad=zeros_like_v,
                   scale=jnp.ones(batch, dtype),
                   x=jnp.zeros((batch, n), dtype), y=jnp.zeros((batch, m), dtype),
                   status=jnp.zeros(batch, jnp.int32), done=jnp.zeros(batch, bool),
                   stalled=jnp.zeros(batch, bool), steps=jnp.zeros(batch, jnp.int32),
-                  history=jnp.full((s.steps, batch), jnp.nan, dtype),
-                  history_lp=jnp.full((s.steps, batch), jnp.nan, dtype), k=jnp.zeros((), jnp.int32))
-
-    def where(mask, new, old):
-        return jax.tree_util.tree_map(
-            lambda a, b: jnp.where(mask.reshape((batch,) + (1,) * (a.ndim - 1)), a, b), new, old)
+                  history=jnp.full((history_length, batch), jnp.nan, dtype),
+                  history_lp=jnp.full((history_length, batch), jnp.nan, dtype),
+                  k=jnp.zeros((), jnp.int32))
 
     def cond(c):
         return (c["k"] < s.steps) & ~jnp.all(c["done"] | c["stalled"])
@@ -344,12 +383,13 @@ def _search_loop(hand, obj, target: Target, object_pose, s: SearchSettings, vari
         # goes back to its last good point with half the step. Then lanes that
         # go on move; the last evaluation is not followed by a move, so x and
         # status belong to the returned variables.
+        c = {**c, "v": where(c["fresh"], project(c["v"]), c["v"])}
         value, grad, (x, y, status, signed, clear, lp_value) = grad_batch(c["v"], c["x"], c["y"])
         leaves = jax.tree_util.tree_leaves(grad)
         ok = jnp.isfinite(value) & jnp.all(jnp.stack(
             [jnp.all(jnp.isfinite(g.reshape(batch, -1)), axis=1) for g in leaves]), axis=0)
         stopped = c["done"] | c["stalled"]
-        good = where(ok, c["v"], c["good"])
+        good = where(ok | (c["k"] == 0), c["v"], c["good"])  # at k = 0: the projected start
         good_opt = where(ok, c["opt"], c["good_opt"])
         good_grad = where(ok, grad, c["good_grad"])
         scale = jnp.where(ok, c["scale"], 0.5 * c["scale"])
@@ -359,9 +399,9 @@ def _search_loop(hand, obj, target: Target, object_pose, s: SearchSettings, vari
         updates, opt_state = jax.vmap(opt.update)(good_grad, good_opt, good)
         updates = jax.tree_util.tree_map(
             lambda u: u * scale.reshape((batch,) + (1,) * (u.ndim - 1)), updates)
-        moved = project(optax.apply_updates(good, updates))
+        moved = optax.apply_updates(good, updates)  # projected at the next evaluation
         keep = stopped | ~ok  # keep the lane's last evaluated data
-        return dict(v=where(move, moved, where(ok, c["v"], c["good"])),
+        return dict(v=where(move, moved, where(ok, c["v"], c["good"])), fresh=move,
                     opt=where(move, opt_state, good_opt), good=good, good_opt=good_opt,
                     good_grad=good_grad, scale=scale,
                     x=where(keep, c["x"], x), y=where(keep, c["y"], y),
@@ -376,18 +416,20 @@ def _search_loop(hand, obj, target: Target, object_pose, s: SearchSettings, vari
     return out
 
 
-_search_jit = jax.jit(_search_loop, static_argnames=("target", "s"))
+_search_jit = jax.jit(_search_loop, static_argnames=("target", "static", "history_length"))
 
 
 def _final_geometry(hand, obj, target: Target, object_pose, s: SearchSettings, variables):
-    """Contacts, signed distances and watched-geom clearances at the final variables."""
+    """Contacts, signed distances and watched-geom clearances at the final variables
+    (s: the static settings of `_split_settings`)."""
     def one(v):
         pose = _pose(object_pose, v["pose"]) if "pose" in v else object_pose
-        touch = contacts_lib.posture_contacts(hand, v["q"], obj, target.fingers,
-                                              target.settings.get("model", "fpc"),
-                                              object_pose=pose)
+        data = hand_lib.kinematics(hand, v["q"])
+        touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
+                                                 target.settings.get("model", "fpc"),
+                                                 object_pose=pose)
         rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
-        clear = clearances(hand, v["q"], obj, target.fingers, rot, shift, s.link_points)
+        clear = clearances_at(hand, data, obj, target.fingers, rot, shift, s.link_points)
         return touch.contacts, touch.signed_distance, clear
 
     return jax.vmap(one)(variables)
@@ -410,6 +452,8 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
         raise ValueError(f"q0: expected (B, {hand.num_joints}) joint values, got {q0.shape}")
     if not np.all(np.isfinite(q0)):
         raise ValueError("q0: every joint value must be finite")
+    if not (isinstance(settings.steps, (int, np.integer)) and settings.steps >= 1):
+        raise ValueError(f"settings.steps: expected an integer >= 1, got {settings.steps!r}")
     if problem_settings.get("formulation", "uncertain") != "uncertain":
         raise ValueError("problem_settings: formulation: the search minimises rho* of (29) "
                          "('uncertain')")
@@ -422,14 +466,16 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     variables, _ = devices.pad_batch(variables, lanes.bucket(n, devices.multiple(mesh)))
     variables = devices.shard(jax.tree_util.tree_map(jnp.asarray, variables), mesh)
     shared = devices.replicate((hand, obj, object_pose), mesh)
+    static, history_length, traced = _split_settings(settings)
     clock = time.perf_counter()
-    out = jax.block_until_ready(_search_jit(shared[0], shared[1], target, shared[2], settings,
+    out = jax.block_until_ready(_search_jit(shared[0], shared[1], target, shared[2], static,
+                                            history_length, devices.replicate(traced, mesh),
                                             variables))
     seconds = {"search": time.perf_counter() - clock}
     clock = time.perf_counter()
     contacts, signed, clear = devices.unpad(
-        _final_geometry_jit(shared[0], shared[1], target, shared[2], settings, out["v"]), n)
-    history = {k: np.asarray(out[k])[:, :n] for k in ("history", "history_lp")}
+        _final_geometry_jit(shared[0], shared[1], target, shared[2], static, out["v"]), n)
+    history = {k: np.asarray(out[k])[:settings.steps, :n] for k in ("history", "history_lp")}
     out = devices.unpad({k: out[k] for k in ("v", "x", "done", "stalled", "steps")}, n)
     problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
     verified = solve(problem)  # HiGHS, float64, from scratch

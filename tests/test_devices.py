@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 
 SCRIPT = textwrap.dedent("""
@@ -52,6 +53,12 @@ def test_four_devices_equal_one(tmp_path):
             flags += f" --xla_force_host_platform_device_count={count}"
         env["XLA_FLAGS"] = flags.strip()
         env["JAX_PLATFORMS"] = "cpu"
+        # The suite's persistent compilation cache (conftest sets it through
+        # jax.config, which a subprocess does not inherit).
+        if jax.config.jax_compilation_cache_dir:
+            env["JAX_COMPILATION_CACHE_DIR"] = jax.config.jax_compilation_cache_dir
+            env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
+                jax.config.jax_persistent_cache_min_compile_time_secs)
         procs[count] = subprocess.Popen([sys.executable, str(script), str(tmp_path / f"{count}.npz"),
                                          str(count)], env=env, stderr=subprocess.PIPE, text=True)
     for count, proc in procs.items():

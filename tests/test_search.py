@@ -72,6 +72,30 @@ def test_every_result_agrees_with_an_independent_highs_solve(setup):
     assert all(r["rho"] is None or np.isfinite(r["rho"]) for r in records)
 
 
+def test_new_step_limit_and_target_run_the_compiled_loop_again(setup):
+    """steps and target are traced values of the jitted loop: a search with others
+    compiles nothing new, and stops where they say."""
+    hand, obj, q0, result = setup
+    compiled = search._search_jit._cache_size()
+    short = search.search(hand, obj, FINGERS, q0, SETTINGS,
+                          search.SearchSettings(steps=2, target=1.2))
+    assert search._search_jit._cache_size() == compiled
+    # At target 1.2 the Table II grasp (rho* 1.09 at 1.8 N) is done where it starts;
+    # no lane moves more than once in two evaluations.
+    assert short.done[0] and short.steps[0] == 0
+    assert float(short.verified.rho[0]) == pytest.approx(float(result.history_lp[0, 0]), rel=1e-6)
+    assert np.all(short.steps <= 1) and short.history.shape == (2, q0.shape[0])
+    # Lanes not done at the first evaluation took the long run's first step.
+    for i in np.flatnonzero(~short.done | (short.steps > 0)):
+        np.testing.assert_allclose(short.history[:, i], result.history[:2, i], rtol=1e-9)
+
+
+def test_a_step_limit_below_one_is_refused(setup):
+    hand, obj, q0, _ = setup
+    with pytest.raises(ValueError, match="settings.steps: expected an integer >= 1"):
+        search.search(hand, obj, FINGERS, q0, SETTINGS, search.SearchSettings(steps=0))
+
+
 def highs_objective(terms, variables, settings):
     """f of the search at `variables` with the elastic LP solved by HiGHS (float64)."""
     A, b, penalty, _, _, usable = terms(variables)
