@@ -155,17 +155,12 @@ def _link_geoms(hand: hand_lib.Hand, fingers: tuple):
     return np.array(ids, int), np.array([mj.geom_type[g] == 3 for g in ids], bool)
 
 
-def clearances(hand: hand_lib.Hand, q, obj, fingers: tuple, rot, shift, link_points: int = 3):
+def clearances(hand: hand_lib.Hand, data, obj, fingers: tuple, rot, shift,
+               link_points: int = 3):
     """Signed distances [m] to the object of the watched hand geoms (other
     fingertips' spheres, capsule links sampled at `link_points` points along
-    their axes), object frame; (k,) (empty when none)."""
-    return clearances_at(hand, hand_lib.kinematics(hand, q), obj, fingers, rot, shift,
-                         link_points)
-
-
-def clearances_at(hand: hand_lib.Hand, data, obj, fingers: tuple, rot, shift,
-                  link_points: int = 3):
-    """`clearances` from the posture's forward kinematics `data`."""
+    their axes), object frame; (k,) (empty when none). data: the posture's
+    forward kinematics (`hand.kinematics`)."""
     ids, capsule = _link_geoms(hand, fingers)
     if ids.size == 0:
         return jnp.zeros(0)
@@ -183,16 +178,25 @@ def clearances_at(hand: hand_lib.Hand, data, obj, fingers: tuple, rot, shift,
     return distance - jnp.asarray(radii)
 
 
+def geometry(variables, hand, obj, target: Target, object_pose, link_points: int):
+    """(posture contacts, clearances (k,)) of one candidate at `variables`,
+    from one forward kinematics (each traced copy would get a reverse pass of
+    its own in the gradient)."""
+    pose = _pose(object_pose, variables["pose"]) if "pose" in variables else object_pose
+    data = hand_lib.kinematics(hand, variables["q"])
+    touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
+                                             target.settings.get("model", "fpc"),
+                                             object_pose=pose)
+    rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
+    return touch, clearances(hand, data, obj, target.fingers, rot, shift, link_points)
+
+
 def lane_terms(variables, hand, obj, target: Target, object_pose, s: SearchSettings):
     """The LP (elastic) data and the penalty of one candidate at `variables`
     = {"q": (nq,), "pose": (6,) when optimise_pose}: returns (A', b, penalty,
     signed distances (nc,), clearances (k,), usable: the grasp program is valid
     and friction-feasible (19) with finite data)."""
-    pose = _pose(object_pose, variables["pose"]) if "pose" in variables else object_pose
-    data = hand_lib.kinematics(hand, variables["q"])  # once, for the contacts and clearances
-    touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
-                                             target.settings.get("model", "fpc"),
-                                             object_pose=pose)
+    touch, clear = geometry(variables, hand, obj, target, object_pose, s.link_points)
     problem = contacts_lib.grasp_problem(touch.contacts, hand, with_stiffness=False,
                                          **target.settings)
     program = build_program(problem)
@@ -203,8 +207,6 @@ def lane_terms(variables, hand, obj, target: Target, object_pose, s: SearchSetti
     # is replaced by a harmless LP; the loop rejects the step that led there.
     A = jnp.where(usable, A, jnp.eye(*A.shape, dtype=A.dtype))
     b = jnp.where(usable, b, jnp.ones_like(b))
-    rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
-    clear = clearances_at(hand, data, obj, target.fingers, rot, shift, s.link_points)
     penalty = (s.surface_weight * jnp.sum((touch.signed_distance / MM) ** 2)
                + s.penetration_weight * jnp.sum(jax.nn.relu(s.clearance - clear) ** 2) / MM ** 2)
     return A, b, penalty, touch.signed_distance, clear, usable
@@ -419,23 +421,16 @@ def _search_loop(hand, obj, target: Target, object_pose, static: SearchSettings,
 _search_jit = jax.jit(_search_loop, static_argnames=("target", "static", "history_length"))
 
 
-def _final_geometry(hand, obj, target: Target, object_pose, s: SearchSettings, variables):
-    """Contacts, signed distances and watched-geom clearances at the final variables
-    (s: the static settings of `_split_settings`)."""
+def _final_geometry(hand, obj, target: Target, object_pose, link_points: int, variables):
+    """Contacts, signed distances and watched-geom clearances at the final variables."""
     def one(v):
-        pose = _pose(object_pose, v["pose"]) if "pose" in v else object_pose
-        data = hand_lib.kinematics(hand, v["q"])
-        touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
-                                                 target.settings.get("model", "fpc"),
-                                                 object_pose=pose)
-        rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
-        clear = clearances_at(hand, data, obj, target.fingers, rot, shift, s.link_points)
+        touch, clear = geometry(v, hand, obj, target, object_pose, link_points)
         return touch.contacts, touch.signed_distance, clear
 
     return jax.vmap(one)(variables)
 
 
-_final_geometry_jit = jax.jit(_final_geometry, static_argnames=("target", "s"))
+_final_geometry_jit = jax.jit(_final_geometry, static_argnames=("target", "link_points"))
 
 
 def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
@@ -474,7 +469,8 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     seconds = {"search": time.perf_counter() - clock}
     clock = time.perf_counter()
     contacts, signed, clear = devices.unpad(
-        _final_geometry_jit(shared[0], shared[1], target, shared[2], static, out["v"]), n)
+        _final_geometry_jit(shared[0], shared[1], target, shared[2], settings.link_points,
+                            out["v"]), n)
     history = {k: np.asarray(out[k])[:settings.steps, :n] for k in ("history", "history_lp")}
     out = devices.unpad({k: out[k] for k in ("v", "x", "done", "stalled", "steps")}, n)
     problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
