@@ -127,32 +127,58 @@ def posture_contacts_at(hand: hand_lib.Hand, data, obj, fingers: tuple, model: C
     return PostureContacts(contacts=contacts, signed_distance=signed, tip_point=tip_point_obj)
 
 
+# grasp_problem's keyword arguments that only fill arrays of the GraspProblem
+# (`grasp_data`), and those that fix its structure (the LP's shape and code).
+DATA_SETTINGS = ("load", "gravity", "cm_deviation", "mu_s", "mu_m", "p_max_object",
+                 "p_max_finger")
+STRUCTURE_SETTINGS = ("model", "formulation", "facets", "nmu_friction")
+
+
+def grasp_data(*, model="fpc", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
+               cm_deviation=(0.0, 0.0, 0.0), mu_s: float = 0.3, mu_m: float = 0.1,
+               p_max_object: float = 0.003, p_max_finger: float = 0.003) -> dict:
+    """The array fields of one grasp's GraspProblem set by the settings (numpy
+    and floats):
+    rews (nv, 6), the distinct vertices of (3) for the load along `gravity` with
+    a CM box of half-widths `cm_deviation` [m]; mu_s; mu_m (0 for FPC);
+    p_max_object, p_max_finger. The defaults are the paper's Table II setting."""
+    soft = ContactModel(model) is ContactModel.SOFT
+    return dict(rews=rews.unique_vertices(rews.load_vertices(load, gravity, cm_deviation, xp=np)),
+                mu_s=float(mu_s), mu_m=float(mu_m) if soft else 0.0,
+                p_max_object=float(p_max_object), p_max_finger=float(p_max_finger))
+
+
 def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
-                  formulation="uncertain", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
-                  cm_deviation=(0.0, 0.0, 0.0), mu_s: float = 0.3, mu_m: float = 0.1,
-                  p_max_object: float = 0.003, p_max_finger: float = 0.003, facets: int = 8,
-                  nmu_friction="equivalent", batch: int | None = None,
-                  with_stiffness: bool | None = None) -> GraspProblem:
+                  formulation="uncertain", facets: int = 8, nmu_friction="equivalent",
+                  batch: int | None = None, with_stiffness: bool | None = None,
+                  data: dict | None = None, **settings) -> GraspProblem:
     """The core's GraspProblem for contacts from a posture (batch: leading size
-    of `contacts`, None for one grasp). The REWS is the load along `gravity`
-    with a CM box of half-widths `cm_deviation` [m]; tau_max and the joint
-    stiffness K come from the hand; mu_m is used by the soft-finger model only.
-    Defaults are the paper's Table II setting. with_stiffness: attach K (for the
-    posture offset (30)); default: when every joint of the hand has K > 0 (a
-    concrete check: pass it explicitly when `hand` is traced)."""
+    of `contacts`, None for one grasp). settings: `grasp_data`'s keywords (load,
+    gravity, cm_deviation, mu_s, mu_m, p_max_object, p_max_finger; defaults the
+    paper's Table II setting), or data: `grasp_data`'s dict itself (its arrays
+    may be traced: the search passes them so that new values compile nothing).
+    tau_max and the joint stiffness K come from the hand; mu_m is used by the
+    soft-finger model only. with_stiffness: attach K (for the posture offset
+    (30)); default: when every joint of the hand has K > 0 (a concrete check:
+    pass it explicitly when `hand` is traced)."""
     model = ContactModel(model)
+    unknown = sorted(set(settings) - set(DATA_SETTINGS))
+    if unknown:
+        raise TypeError(f"grasp_problem: unknown setting {unknown[0]!r}; expected one of "
+                        f"{', '.join(DATA_SETTINGS + STRUCTURE_SETTINGS)}")
+    if data is not None and settings:
+        raise TypeError("grasp_problem: pass the settings or data, not both")
+    if data is None:
+        data = grasp_data(model=model, **settings)
     if with_stiffness is None:
         with_stiffness = bool(np.all(np.asarray(hand.stiffness) > 0))
-    vertices = jnp.asarray(rews.unique_vertices(
-        rews.load_vertices(load, gravity, cm_deviation, xp=np)))
 
     def tile(a):
         a = jnp.asarray(a)
         return a if batch is None else jnp.broadcast_to(a, (batch,) + a.shape)
 
     return GraspProblem(
-        contacts=contacts, rews=tile(vertices), tau_max=tile(hand.tau_max),
-        mu_s=tile(float(mu_s)), mu_m=tile(float(mu_m) if model is ContactModel.SOFT else 0.0),
-        p_max_object=tile(float(p_max_object)), p_max_finger=tile(float(p_max_finger)),
+        contacts=contacts, tau_max=tile(hand.tau_max),
+        **{k: tile(v) for k, v in data.items()},
         stiffness=tile(hand.stiffness) if with_stiffness else None,
         model=model, formulation=formulation, facets=facets, nmu_friction=nmu_friction)

@@ -57,7 +57,7 @@ from . import ik, objects
 from .lp import PDHG
 from .program import build_program
 from .solve import solve
-from .types import LP, Status
+from .types import LP, GraspProblem, Status, pytree_dataclass, static_field
 
 MM = 1e-3
 
@@ -80,8 +80,10 @@ class SearchSettings:
 
     The fields of TRACED_SETTINGS (target, steps, learning_rate, the weights
     and tolerances) are traced values of the compiled loop: changing them does
-    not compile it again, while up to 256 steps share one buffer length. The
-    other fields, the grasp settings and the batch's padded size are static."""
+    not compile it again, while up to 256 steps share one buffer length. So
+    are the grasp's numbers (`Target`: load, CM box, mu, P_max). The other
+    fields, the grasp's structure (model, facets, ...) and the batch's padded
+    size are static."""
 
     target: float = 1.0
     steps: int = 200
@@ -121,12 +123,39 @@ def elastic_objective(n: int, weight: float, dtype):
 
 # ------------------------------------------------------------ one lane ------
 
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Target:
-    """What the search needs about one grasp set-up (static fields)."""
+    """What the search needs about one grasp set-up. fingers and structure
+    (`contacts.STRUCTURE_SETTINGS`: model, formulation, facets, nmu_friction)
+    are static; data (`contacts.grasp_data`: the REWS vertices, mu_s, mu_m,
+    the P_max) are traced, so that a new load, CM box, friction coefficient or
+    P_max runs the compiled loop again (a new number of REWS vertices is a new
+    shape, and compiles)."""
 
-    fingers: tuple
-    settings: dict  # contacts.grasp_problem keyword arguments (model, load, P_max, ...)
+    fingers: tuple = static_field()
+    structure: dict = static_field()  # a `_Frozen` dict
+    data: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, fingers, problem_settings: dict) -> "Target":
+        """The target of contacts.grasp_problem keyword arguments (`problem_settings`)."""
+        known = contacts_lib.DATA_SETTINGS + contacts_lib.STRUCTURE_SETTINGS
+        unknown = sorted(set(problem_settings) - set(known))
+        if unknown:
+            raise ValueError(f"problem_settings: unknown key {unknown[0]!r}; expected one of "
+                             f"{', '.join(known)}")
+        structure = {k: v for k, v in problem_settings.items()
+                     if k in contacts_lib.STRUCTURE_SETTINGS}
+        data = contacts_lib.grasp_data(
+            model=structure.get("model", "fpc"),
+            **{k: v for k, v in problem_settings.items() if k in contacts_lib.DATA_SETTINGS})
+        return cls(fingers=tuple(int(f) for f in fingers), structure=_Frozen(structure),
+                   data={k: jnp.asarray(v) for k, v in data.items()})
+
+    def grasp_problem(self, contacts, hand) -> GraspProblem:
+        """The grasp problem of one candidate's contacts (no stiffness)."""
+        return contacts_lib.grasp_problem(contacts, hand, with_stiffness=False, data=self.data,
+                                          **self.structure)
 
 
 def _pose(base: contacts_lib.Pose, delta):
@@ -185,7 +214,7 @@ def geometry(variables, hand, obj, target: Target, object_pose, link_points: int
     pose = _pose(object_pose, variables["pose"]) if "pose" in variables else object_pose
     data = hand_lib.kinematics(hand, variables["q"])
     touch = contacts_lib.posture_contacts_at(hand, data, obj, target.fingers,
-                                             target.settings.get("model", "fpc"),
+                                             target.structure.get("model", "fpc"),
                                              object_pose=pose)
     rot, shift = contacts_lib.hand_to_object(contacts_lib.IDENTITY, pose)
     return touch, clearances(hand, data, obj, target.fingers, rot, shift, link_points)
@@ -197,8 +226,7 @@ def lane_terms(variables, hand, obj, target: Target, object_pose, s: SearchSetti
     signed distances (nc,), clearances (k,), usable: the grasp program is valid
     and friction-feasible (19) with finite data)."""
     touch, clear = geometry(variables, hand, obj, target, object_pose, s.link_points)
-    problem = contacts_lib.grasp_problem(touch.contacts, hand, with_stiffness=False,
-                                         **target.settings)
+    problem = target.grasp_problem(touch.contacts, hand)
     program = build_program(problem)
     A, b = elastic_lp(program.lp)
     usable = (program.valid & program.friction_feasible & jnp.all(jnp.isfinite(A))
@@ -418,7 +446,7 @@ def _search_loop(hand, obj, target: Target, object_pose, static: SearchSettings,
     return out
 
 
-_search_jit = jax.jit(_search_loop, static_argnames=("target", "static", "history_length"))
+_search_jit = jax.jit(_search_loop, static_argnames=("static", "history_length"))
 
 
 def _final_geometry(hand, obj, target: Target, object_pose, link_points: int, variables):
@@ -430,7 +458,7 @@ def _final_geometry(hand, obj, target: Target, object_pose, link_points: int, va
     return jax.vmap(one)(variables)
 
 
-_final_geometry_jit = jax.jit(_final_geometry, static_argnames=("target", "link_points"))
+_final_geometry_jit = jax.jit(_final_geometry, static_argnames=("link_points",))
 
 
 def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
@@ -453,23 +481,23 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
         raise ValueError("problem_settings: formulation: the search minimises rho* of (29) "
                          "('uncertain')")
     n = q0.shape[0]
-    target = Target(fingers=tuple(int(f) for f in fingers), settings=_Frozen(problem_settings))
+    target = Target.of(fingers, problem_settings)
     mesh = devices.batch_mesh()
     variables = {"q": q0}
     if settings.optimise_pose:
         variables["pose"] = np.zeros((n, 6))
     variables, _ = devices.pad_batch(variables, lanes.bucket(n, devices.multiple(mesh)))
     variables = devices.shard(jax.tree_util.tree_map(jnp.asarray, variables), mesh)
-    shared = devices.replicate((hand, obj, object_pose), mesh)
+    shared = devices.replicate((hand, obj, target, object_pose), mesh)
     static, history_length, traced = _split_settings(settings)
     clock = time.perf_counter()
-    out = jax.block_until_ready(_search_jit(shared[0], shared[1], target, shared[2], static,
+    out = jax.block_until_ready(_search_jit(*shared, static,
                                             history_length, devices.replicate(traced, mesh),
                                             variables))
     seconds = {"search": time.perf_counter() - clock}
     clock = time.perf_counter()
     contacts, signed, clear = devices.unpad(
-        _final_geometry_jit(shared[0], shared[1], target, shared[2], settings.link_points,
+        _final_geometry_jit(*shared, settings.link_points,
                             out["v"]), n)
     history = {k: np.asarray(out[k])[:settings.steps, :n] for k in ("history", "history_lp")}
     out = devices.unpad({k: out[k] for k in ("v", "x", "done", "stalled", "steps")}, n)
@@ -499,7 +527,7 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
 
 
 class _Frozen(dict):
-    """A hashable dict (the grasp settings are static arguments of the jitted loop)."""
+    """A hashable dict (the grasp's structure settings are static in the jitted loop)."""
 
     def __hash__(self):
         return hash(tuple(sorted((k, _hashable(v)) for k, v in self.items())))

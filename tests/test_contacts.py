@@ -90,6 +90,23 @@ def test_table2_end_to_end_both_models(standin):
             np.testing.assert_allclose(ours, paper, atol=5e-3 * np.abs(paper).max())
 
 
+def test_grasp_data_is_the_papers_rews_and_unknown_settings_are_refused(standin):
+    """grasp_data gives Sec. V-A's five distinct REWS vertices (the zero wrench and
+    W[0, -1, 0, +-P_CM, 0, +-P_CM]) and the scalar fields; grasp_problem names an
+    unknown setting instead of building anything."""
+    data = contacts_lib.grasp_data(model="fpc", load=2.0, cm_deviation=(0.01, 0.0, 0.01),
+                                   mu_s=0.4, mu_m=0.2)
+    expected = [[0, 0, 0, 0, 0, 0]] + [[0, -2.0, 0, 2.0 * sz * 0.01, 0, -2.0 * sx * 0.01]
+                                       for sx in (1, -1) for sz in (1, -1)]
+    assert sorted(map(tuple, np.round(data["rews"], 12))) == sorted(
+        map(tuple, np.round(np.array(expected, float), 12)))
+    assert data["mu_s"] == 0.4 and data["mu_m"] == 0.0  # mu_m: soft finger only
+    assert contacts_lib.grasp_data(model="soft", mu_m=0.2)["mu_m"] == 0.2
+    contacts = table2.table2_problem("fpc", "uncertain", hand=standin).contacts
+    with pytest.raises(TypeError, match="unknown setting 'p_max'"):
+        contacts_lib.grasp_problem(contacts, standin, p_max=0.003)
+
+
 def test_contact_derivatives_in_the_posture_match_finite_differences(standin, cylinder):
     """d/dq of the contacts (the point moves on the fingertip and the surface): what
     the posture search differentiates. Central differences, float64."""

@@ -90,6 +90,29 @@ def test_new_step_limit_and_target_run_the_compiled_loop_again(setup):
         np.testing.assert_allclose(short.history[:, i], result.history[:2, i], rtol=1e-9)
 
 
+def test_new_grasp_numbers_run_the_compiled_loop_again(setup):
+    """The load, mu_s and P_max are traced data of the loop (`Target`): a search
+    with others compiles nothing new, and its LP is theirs: at 1.0 N the Table
+    II grasp is done where it starts, with the loop's rho* equal to HiGHS's on
+    the grasp problem of those settings."""
+    hand, obj, q0, result = setup
+    compiled = search._search_jit._cache_size()
+    lighter = {"model": "fpc", "load": 1.0, "mu_s": 0.35, "p_max_object": 0.002}
+    short = search.search(hand, obj, FINGERS, q0, lighter, search.SearchSettings(steps=2))
+    assert search._search_jit._cache_size() == compiled
+    assert short.done[0] and short.steps[0] == 0 and short.rescued[0]
+    rho = float(short.verified.rho[0])
+    assert rho < 1.0 and rho != pytest.approx(float(result.history_lp[0, 0]), rel=1e-3)
+    assert float(short.rho_search[0]) == pytest.approx(rho, rel=1e-6)
+
+
+def test_unknown_grasp_setting_is_refused(setup):
+    hand, obj, q0, _ = setup
+    with pytest.raises(ValueError, match="problem_settings: unknown key 'lod'"):
+        search.search(hand, obj, FINGERS, q0, {"model": "fpc", "lod": 1.0},
+                      search.SearchSettings(steps=1))
+
+
 def test_a_step_limit_below_one_is_refused(setup):
     hand, obj, q0, _ = setup
     with pytest.raises(ValueError, match="settings.steps: expected an integer >= 1"):
@@ -114,7 +137,7 @@ def objective_functions(setup):
     tests (one compilation per variable structure)."""
     hand, obj, _, _ = setup
     settings = search.SearchSettings()
-    target = search.Target(fingers=FINGERS, settings=search._Frozen(SETTINGS))
+    target = search.Target.of(FINGERS, SETTINGS)
     terms = jax.jit(lambda v: search.lane_terms(v, hand, obj, target, contacts_lib.IDENTITY,
                                                 settings))
     value_and_grad = jax.jit(jax.value_and_grad(
