@@ -75,17 +75,24 @@ VIOLATION_TOL = 1e-7
 
 
 def feasibility_lp(lp: LP) -> LP:
-    """Phase 1 of a grasp LP: min t s.t. A_f gamma - t <= b_f, t >= 0 (bound).
+    """Phase 1 of a grasp LP: min t s.t. A_f gamma - t <= b_f, -t <= 0, x free.
 
     A_f are the friction and normal-force rows, recognised by their zero
-    coefficient on rho (the last variable), which t replaces; the torque rows
-    (always satisfiable by a larger rho) are switched off (0 <= 0). t* is the
-    smallest uniform violation [N] of the (shifted) friction and normal rows:
-    0 when (29) has a solution, > 0 when it has none.
+    coefficient on rho (the last variable), which t replaces. The torque rows
+    (always satisfiable by a larger rho) are switched off (0 <= 0), and the
+    first of them carries t >= 0 as the row -t <= 0. t* is the smallest
+    uniform violation [N] of the (shifted) friction and normal rows: 0 when
+    (29) has a solution, > 0 when it has none.
+
+    The phase-1 LP has the shape of the grasp LP and, like it, free variables,
+    so that a solver runs it with the programs it compiled for the grasp LPs
+    (a bound t >= 0 would be another program). Every grasp LP (29) / (6) has
+    torque rows (two per joint); without one, t would be unbounded below.
     """
     rows = lp.A[..., :, -1] == 0
+    first_torque = ~rows & (jnp.cumsum(~rows, axis=-1) == 1)
     A = jnp.where(rows[..., None], lp.A, 0.0)
-    A = A.at[..., :, -1].set(jnp.where(rows, -1.0, 0.0))
+    A = A.at[..., :, -1].set(jnp.where(rows | first_torque, -1.0, 0.0))
     b = jnp.where(rows, lp.b, 0.0)
     c = jnp.zeros_like(lp.c).at[..., -1].set(1.0)
     return LP(c=c, A=A, b=b)
@@ -94,14 +101,6 @@ def feasibility_lp(lp: LP) -> LP:
 # One compilation per sub-batch shape (op by op, each of its ~15 operations
 # would be one).
 _feasibility_lp = jax.jit(feasibility_lp)
-
-
-def feasibility_bounds(lp: LP):
-    """(lower, upper) of the phase-1 LP: t >= 0, gamma free."""
-    n = lp.c.shape[-1]
-    lower = np.full(np.shape(lp.c), -np.inf)
-    lower[..., n - 1] = 0.0
-    return lower, np.full(np.shape(lp.c), np.inf)
 
 
 def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol):
@@ -152,8 +151,7 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     else:
         mask = lanes
     phase1 = _feasibility_lp(lp)
-    lower, upper = feasibility_bounds(phase1)
-    p1 = solver.solve(phase1, mask=mask, lower=lower, upper=upper)
+    p1 = solver.solve(phase1, mask=mask)
     p1_status, p1_value = np.asarray(p1.status), np.asarray(p1.objective, dtype=float)
     # Phase 1 is feasible and bounded by construction: a lane the solver did
     # not finish (or, in float32, misread as infeasible) is re-solved by the
@@ -163,7 +161,7 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     if np.any(again) and not getattr(chosen, "answers_are_final", False):
         from .lp import IPM
         p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
-                         mask=again, lower=lower, upper=upper)
+                         mask=again)
         p1_status = np.where(again, np.asarray(p2.status), p1_status)
         p1_value = np.where(again, np.asarray(p2.objective), p1_value)
     p1_value = np.where(p1_status == LPStatus.OPTIMAL, p1_value, np.nan)

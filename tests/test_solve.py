@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from jaxgrasp import lanes
-from jaxgrasp.lp import IPM, HiGHS, LPStatus
+from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
 from jaxgrasp.program import build_program
-from jaxgrasp.solve import feasibility_bounds, feasibility_lp, phase_one, solve
-from jaxgrasp.types import Status
+from jaxgrasp.solve import feasibility_lp, phase_one, solve
+from jaxgrasp.types import LP, Status
 
 from conftest import random_grasp_batch
 
@@ -55,13 +55,42 @@ def test_phase_one_solves_only_the_chosen_lanes(batch):
     chosen[[1, 4, 5, 17, 23]] = True
     got = phase_one(IPM(), lp, chosen)
     assert np.all(np.isnan(got[~chosen]))
-    # Each chosen lane alone, by HiGHS: the same violation t*.
+    # Each chosen lane alone, by HiGHS, in the textbook form (the friction and
+    # normal rows only, minus t, and a bound t >= 0): the same violation t*.
     for i in np.flatnonzero(chosen):
-        one = feasibility_lp(jax.tree_util.tree_map(lambda a: np.asarray(a[i]), lp))
-        lower, upper = feasibility_bounds(one)
-        ref = HiGHS().solve(one, lower=lower, upper=upper)
+        A, b = np.asarray(lp.A[i]), np.asarray(lp.b[i])
+        rows = A[:, -1] == 0
+        A_f = np.concatenate([A[rows, :-1], -np.ones((rows.sum(), 1))], axis=1)
+        c = np.zeros(A.shape[1])
+        c[-1] = 1.0
+        lower = np.full(A.shape[1], -np.inf)
+        lower[-1] = 0.0
+        ref = HiGHS().solve(LP(c=c, A=A_f, b=b[rows]), lower=lower)
         assert int(ref.status) == LPStatus.OPTIMAL
         np.testing.assert_allclose(got[i], float(ref.objective), rtol=1e-7, atol=1e-9)
+
+
+def test_phase_one_runs_the_programs_of_the_grasp_lps(batch):
+    """The phase-1 LP has the grasp LP's shape and free variables: after the
+    grasp LPs of a batch, phase 1 of 5 of them (a sub-batch of the size the
+    solve's first round ran) compiles no new PDHG loop."""
+    from jaxgrasp.lp import pdhg
+
+    lp = jax.vmap(build_program)(batch).lp
+    one = feasibility_lp(jax.tree_util.tree_map(lambda a: a[0], lp))
+    assert one.A.shape == lp.A.shape[1:]
+    torque = np.asarray(lp.A[0, :, -1]) != 0
+    first = np.flatnonzero(torque)[0]
+    np.testing.assert_array_equal(np.asarray(one.A[first]), np.eye(lp.A.shape[2])[-1] * -1.0)
+    assert float(one.b[first]) == 0.0 and not np.any(np.asarray(one.A[torque][1:]))
+    PDHG().solve(lp)
+    compiled = pdhg._run_batch._cache_size()
+    chosen = np.zeros(24, bool)
+    chosen[[1, 4, 5, 17, 23]] = True
+    got = phase_one(PDHG(), lp, chosen)
+    assert pdhg._run_batch._cache_size() == compiled
+    np.testing.assert_allclose(got[chosen], phase_one(IPM(), lp, chosen)[chosen],
+                               rtol=1e-6, atol=1e-7)
 
 
 def test_solve_batch_matches_single_grasps_and_hides_unsolved(batch):
