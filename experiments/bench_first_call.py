@@ -11,7 +11,7 @@ by side, the trees alternating, --repeats times) and runs:
 - search: `search.search` of 4 postures of the stand-in around the Table II one
   (60 steps), the same again, then with a new target and step limit, a new load,
   a new mu_s and new P_max (`SearchSettings`, `problem_settings`);
-- solve: `jaxgrasp.solve` of 16, then 256 stand-in grasps (FPC, three
+- solve: `jaxgrasp.solve` of 64, then 256 stand-in grasps (FPC, three
   contacts, postures around the Table II one, 0.03 rad per joint, mu_s drawn
   from [0.1, 0.4], so that some need phase 1: 25 of the 256 are
   friction-infeasible), with the PDHG and with the IPM, each twice, with the
@@ -76,7 +76,7 @@ def worker(part):
                         "status": np.asarray(r.verified.status).tolist()}
             call(name, run)
     else:
-        for size in (16, 256):
+        for size in (64, 256):
             qs = q + np.random.default_rng(1).normal(0.0, 0.03, (size, q.size))
             touch = jax.jit(jax.vmap(lambda qi: contacts.posture_contacts(
                 hand, qi, obj, fingers, "fpc").contacts))(qs)
