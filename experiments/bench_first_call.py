@@ -30,15 +30,16 @@ import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+sys.path.insert(0, str(ROOT / "experiments"))
+from bench_compaction import COMPILE_EVENT, compare  # noqa: E402 (imports no JAX)
+
 PARTS = ("search", "solve")
 
 
 def worker(part):
     """One process: the part's calls as a JSON line on stdout."""
+    import bench_pipeline as bench  # float64 on
     import jax
-
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
     import jaxgrasp
@@ -76,10 +77,10 @@ def worker(part):
                         "status": np.asarray(r.verified.status).tolist()}
             call(name, run)
     else:
+        contacts_of = bench.contacts_fn(hand, obj, fingers, "fpc")
         for size in (64, 256):
             qs = q + np.random.default_rng(1).normal(0.0, 0.03, (size, q.size))
-            touch = jax.jit(jax.vmap(lambda qi: contacts.posture_contacts(
-                hand, qi, obj, fingers, "fpc").contacts))(qs)
+            touch = contacts_of(qs)
             problem = contacts.grasp_problem(touch, hand, batch=size, model="fpc", load=1.8)
             mu_s = np.random.default_rng(2).uniform(0.1, 0.4, size)  # some friction-infeasible
             problem = problem.replace(mu_s=jax.numpy.asarray(mu_s))
@@ -94,17 +95,6 @@ def worker(part):
                     call(f"{size} grasps, {label}, {k} call", run)
     print(json.dumps({"part": part, "jax": jax.__version__, "platform": jax.default_backend(),
                       "calls": calls}))
-
-
-def agree(a, b):
-    """(statuses equal, largest |rho difference| / max(1, |rho|)) of two calls."""
-    import numpy as np
-
-    ra = np.array([np.nan if v is None else v for v in a["rho"]], float)
-    rb = np.array([np.nan if v is None else v for v in b["rho"]], float)
-    both = np.isfinite(ra) & np.isfinite(rb)
-    err = float(np.max(np.abs(ra - rb)[both] / np.maximum(1.0, np.abs(ra[both])), initial=0.0))
-    return a["status"] == b["status"] and np.array_equal(np.isfinite(ra), np.isfinite(rb)), err
 
 
 def main():
@@ -141,7 +131,7 @@ def main():
                 print(f"  {'call':32s} {'seconds':>9s} {'compilations':>13s} {'compiling':>10s}"
                       f"  agrees with {first['tree']}")
                 for c, ref in zip(run["calls"], first["calls"]):
-                    same, err = agree(c, ref)
+                    same, err = compare(ref, c)
                     steps = ", ".join(f"{k} {v:.2f}" for k, v in c.get("steps", {}).items())
                     print(f"  {c['call']:32s} {c['seconds']:9.2f} {c['compilations']:13d} "
                           f"{c['compile_seconds']:9.2f}s  statuses {'equal' if same else 'DIFFER'}"

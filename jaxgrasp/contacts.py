@@ -148,6 +148,21 @@ def grasp_data(*, model="fpc", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
                 p_max_object=float(p_max_object), p_max_finger=float(p_max_finger))
 
 
+def split_settings(settings: dict) -> tuple[dict, dict]:
+    """(structure, data) of grasp_problem keyword arguments: the
+    STRUCTURE_SETTINGS among them, and `grasp_data` of the DATA_SETTINGS.
+    ValueError naming the first unknown key."""
+    known = DATA_SETTINGS + STRUCTURE_SETTINGS
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise ValueError(f"problem_settings: unknown key {unknown[0]!r}; expected one of "
+                         f"{', '.join(known)}")
+    structure = {k: v for k, v in settings.items() if k in STRUCTURE_SETTINGS}
+    data = grasp_data(model=structure.get("model", "fpc"),
+                      **{k: v for k, v in settings.items() if k in DATA_SETTINGS})
+    return structure, data
+
+
 def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
                   formulation="uncertain", facets: int = 8, nmu_friction="equivalent",
                   batch: int | None = None, with_stiffness: bool | None = None,

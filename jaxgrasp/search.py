@@ -134,21 +134,12 @@ class Target:
 
     fingers: tuple = static_field()
     structure: dict = static_field()  # a `_Frozen` dict
-    data: dict = dataclasses.field(default_factory=dict)
+    data: dict
 
     @classmethod
     def of(cls, fingers, problem_settings: dict) -> "Target":
         """The target of contacts.grasp_problem keyword arguments (`problem_settings`)."""
-        known = contacts_lib.DATA_SETTINGS + contacts_lib.STRUCTURE_SETTINGS
-        unknown = sorted(set(problem_settings) - set(known))
-        if unknown:
-            raise ValueError(f"problem_settings: unknown key {unknown[0]!r}; expected one of "
-                             f"{', '.join(known)}")
-        structure = {k: v for k, v in problem_settings.items()
-                     if k in contacts_lib.STRUCTURE_SETTINGS}
-        data = contacts_lib.grasp_data(
-            model=structure.get("model", "fpc"),
-            **{k: v for k, v in problem_settings.items() if k in contacts_lib.DATA_SETTINGS})
+        structure, data = contacts_lib.split_settings(problem_settings)
         return cls(fingers=tuple(int(f) for f in fingers), structure=_Frozen(structure),
                    data={k: jnp.asarray(v) for k, v in data.items()})
 
