@@ -1,6 +1,6 @@
 """First calls: what a new setting or a new batch shape costs (compilations and seconds).
 
-    python experiments/bench_first_call.py [--parts search solve] [--trees PATH ...]
+    python experiments/bench_first_call.py [--parts search solve sensitivity] [--trees PATH ...]
         [--repeats 1] [--tag ""]
 
 A research notebook changes a setting and calls again; a call that meets a new
@@ -15,7 +15,11 @@ by side, the trees alternating, --repeats times) and runs:
   contacts, postures around the Table II one, 0.03 rad per joint, mu_s drawn
   from [0.1, 0.4], so that some need phase 1: 25 of the 256 are
   friction-infeasible), with the PDHG and with the IPM, each twice, with the
-  seconds of its steps (`step_seconds`: solve, phase 1).
+  seconds of its steps (`step_seconds`: solve, phase 1);
+- sensitivity: what `jaxgrasp solve configs/cases/table2_all.jsonl --sensitivity`
+  runs (`cli.solve_all` of the four Table II cases, HiGHS): without, then with
+  the sensitivities, then with them again. Its "rho" is rho* followed by every
+  derivative, flattened (so that trees must agree on them too).
 Reported per call: seconds, backend compilations (jax.monitoring) and their
 seconds, and the results (rho* and statuses must agree between trees). Writes
 experiments/results/bench_first_call_<platform><tag>.json and prints a table.
@@ -33,7 +37,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from bench_compaction import COMPILE_EVENT, compare  # noqa: E402 (imports no JAX)
 
-PARTS = ("search", "solve")
+PARTS = ("search", "solve", "sensitivity")
 
 
 def worker(part):
@@ -75,6 +79,24 @@ def worker(part):
                 r = search.search(hand, obj, fingers, q0, settings, search.SearchSettings(**options))
                 return {"rho": np.asarray(r.verified.rho).tolist(),
                         "status": np.asarray(r.verified.status).tolist()}
+            call(name, run)
+    elif part == "sensitivity":
+        from jaxgrasp import cli
+        from jaxgrasp.case import decode, parse_case
+        from jaxgrasp.lp import HiGHS
+
+        lines = (ROOT / "configs" / "cases" / "table2_all.jsonl").read_text().splitlines()
+        problems = [parse_case(decode(line)) for line in lines if line.strip()]
+        for name, flag in (("solve, no sensitivity", False), ("with --sensitivity", True),
+                           ("with --sensitivity, again", True)):
+            def run(flag=flag):
+                records = cli.solve_all(problems, HiGHS(), sensitivities=flag)
+                values = [r["rho"] for r in records]
+                for r in records:
+                    sens = r.get("sensitivity") or {}
+                    values += np.concatenate([np.ravel(v) for v in sens.values()]).tolist() \
+                        if sens else []
+                return {"rho": values, "status": [r["status"] for r in records]}
             call(name, run)
     else:
         contacts_of = bench.contacts_fn(hand, obj, fingers, "fpc")

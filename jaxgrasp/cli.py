@@ -89,7 +89,7 @@ def format_solution(label: str, record: dict) -> str:
 def format_sensitivity(sens: dict | None) -> list[str]:
     """Readable lines of a record's "sensitivity" entry (`sensitivity_record`)."""
     if sens is None:
-        return ["sensitivity: not available (the gradient's solve gave another status)"]
+        return ["sensitivity: none (the grasp has no rho*)"]
     lines = ["sensitivity (envelope theorem; one-sided where the LP is degenerate):",
              f"  d rho*/d P°max = {sens['p_max_object']:.6g} 1/m,"
              f"  d rho*/d P^F_max = {sens['p_max_finger']:.6g} 1/m",
@@ -109,14 +109,14 @@ def shape_key(problem):
 
 def sensitivity_record(sens, status) -> dict | None:
     """JSON-ready d rho*/d(data) of one grasp (`sensitivity.Sensitivity`), or
-    None where `solve`'s status has no rho* or the gradient's own status differs."""
+    None where `solve`'s status has no rho*."""
     import numpy as np
 
     from .sensitivity import derivative_fields
     from .types import Status
 
     solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
-    if not solved or int(sens.status) != int(status):
+    if not solved:
         return None
     # + 0.0: no "-0.0" in the records.
     return {name: (np.asarray(getattr(sens, name)) + 0.0).tolist() for name in derivative_fields()}
@@ -124,13 +124,12 @@ def sensitivity_record(sens, status) -> dict | None:
 
 def solve_all(problems, solver, sensitivities=False):
     """Solve a list of GraspProblems, batching those of one shape; records in
-    input order, with a "sensitivity" entry each if `sensitivities`."""
-    import functools
-
+    input order, with a "sensitivity" entry each if `sensitivities` (from the
+    solve's own x*, y*: `sensitivity.sensitivity_at`, no second LP solve)."""
     import jax
     import jax.numpy as jnp
 
-    from .sensitivity import sensitivity
+    from .sensitivity import sensitivity_at_batch
     from .solve import solve
 
     records = [None] * len(problems)
@@ -141,7 +140,8 @@ def solve_all(problems, solver, sensitivities=False):
         batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[problems[i] for i in members])
         solution = solve(batch, solver=solver)
         if sensitivities:
-            sens = jax.vmap(functools.partial(sensitivity, solver=solver))(batch)
+            sens = sensitivity_at_batch(batch, solution.lp.x, solution.lp.y,
+                                       jnp.asarray(solution.status))
         for k, i in enumerate(members):
             records[i] = solution[k].to_dict()
             if sensitivities:
@@ -788,7 +788,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="LP solver: highs (default, float64 reference), pdhg, ipm")
     p.add_argument("--sensitivity", action="store_true",
                    help="also d rho*/d(P_max, mu, REWS, tau_max, contact positions) "
-                   "(envelope theorem; one more LP solve per case)")
+                   "(envelope theorem, from the solve's own primal and dual solution)")
     p.set_defaults(func=cmd_solve)
     p = sub.add_parser("table2", help="reproduce the paper's Table II (on a stand-in hand)")
     p.add_argument("--json", action="store_true", help="print JSON")

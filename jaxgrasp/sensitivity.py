@@ -10,7 +10,9 @@ no rho*: `rho_star_with_status` also returns the grasp's Status, the same as
 not finish stays not_converged, where `solve` may find it friction-infeasible).
 `sensitivity(problem)` gathers the derivatives a user reads: d rho* / d P°max,
 P^F_max, mu_s, mu_m, the REWS vertices, tau_max and the contact positions
-(rho* is homogeneous of degree 1 in the REWS, so d rho* / d(load scale) = rho*).
+(rho* is homogeneous of degree 1 in the REWS, so d rho* / d(load scale) = rho*);
+`sensitivity_at(problem, x, y, status)` gives the same from a solution that
+`solve.solve` already found, without solving the LP again.
 """
 
 import dataclasses
@@ -72,23 +74,57 @@ class Sensitivity:
     position: Array  # (nc, 3) d rho* / d contact positions [1/m]
 
 
-def sensitivity(problem: GraspProblem, solver=None) -> Sensitivity:
-    """rho* of (29) / (6) and its derivatives in the problem's scalar data, the
-    REWS vertices, the torque limits and the contact positions, from one LP solve
-    (`rho_star_with_status`: envelope theorem, reverse mode)."""
-    data = {"p_max_object": problem.p_max_object, "p_max_finger": problem.p_max_finger,
+def _data(problem: GraspProblem) -> dict:
+    """The problem's arrays that `Sensitivity` differentiates in."""
+    return {"p_max_object": problem.p_max_object, "p_max_finger": problem.p_max_finger,
             "mu_s": problem.mu_s, "mu_m": problem.mu_m,
             "rews": problem.rews, "tau_max": problem.tau_max,
             "position": problem.contacts.position}
 
-    def rho_of(values):
-        values = dict(values)
-        position = values.pop("position")
-        moved = problem.replace(contacts=problem.contacts.replace(position=position), **values)
-        return rho_star_with_status(moved, solver)
 
-    (rho, status), grads = jax.value_and_grad(rho_of, has_aux=True)(data)
+def _with_data(problem: GraspProblem, values: dict) -> GraspProblem:
+    """`problem` with the arrays of `_data` replaced by `values`."""
+    values = dict(values)
+    position = values.pop("position")
+    return problem.replace(contacts=problem.contacts.replace(position=position), **values)
+
+
+def sensitivity(problem: GraspProblem, solver=None) -> Sensitivity:
+    """rho* of (29) / (6) and its derivatives in the problem's scalar data, the
+    REWS vertices, the torque limits and the contact positions, from one LP solve
+    (`rho_star_with_status`: envelope theorem, reverse mode)."""
+    (rho, status), grads = jax.value_and_grad(
+        lambda values: rho_star_with_status(_with_data(problem, values), solver),
+        has_aux=True)(_data(problem))
     return Sensitivity(rho=rho, status=status, **grads)
+
+
+def sensitivity_at(problem: GraspProblem, x, y, status) -> Sensitivity:
+    """`sensitivity` from a solution already found: x*, y* of the grasp's LP
+    (`solve`'s `GraspSolution.lp.x` and `.y`) and its Status (one grasp; vmap
+    for a batch). No LP is solved.
+
+    The envelope theorem again: d rho* = dc.x* + y*.(dA x* - db), i.e. the
+    gradient of the Lagrangian c.x* + y*.(A x* - b) of the LP that
+    `build_program` makes from the problem, at x*, y* held fixed. rho is c.x*.
+    Every field is NaN unless status is graspable or cannot_grasp. Equal to
+    `sensitivity(problem, solver)` where that solver returns this x*, y*.
+    """
+    x, y = jax.lax.stop_gradient((jnp.asarray(x), jnp.asarray(y)))
+
+    def lagrangian(values):
+        lp = build_program(_with_data(problem, values)).lp
+        return lp.c @ x + y @ (lp.A @ x - lp.b), lp.c @ x
+
+    (_, rho), grads = jax.value_and_grad(lagrangian, has_aux=True)(_data(problem))
+    solved = (status == int(Status.GRASPABLE)) | (status == int(Status.CANNOT_GRASP))
+    hide = jnp.where(solved, 1.0, jnp.nan)
+    return Sensitivity(rho=rho * hide, status=jnp.asarray(status, jnp.int32),
+                       **{name: g * hide for name, g in grads.items()})
+
+
+# A batch (a leading axis on every argument) in one compilation per shape.
+sensitivity_at_batch = jax.jit(jax.vmap(sensitivity_at))
 
 
 def derivative_fields() -> tuple[str, ...]:

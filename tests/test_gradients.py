@@ -10,7 +10,8 @@ from jaxgrasp.lp import HiGHS, IPM, PDHG
 from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
 from jaxgrasp.program import build_program
 from jaxgrasp.lp.solution import LPStatus
-from jaxgrasp.sensitivity import rho_star, rho_star_with_status, sensitivity
+from jaxgrasp.sensitivity import (rho_star, rho_star_with_status, sensitivity,
+                                  sensitivity_at, sensitivity_at_batch)
 from jaxgrasp.solve import solve
 from jaxgrasp.types import LP, Status
 
@@ -190,8 +191,13 @@ def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
 @pytest.mark.parametrize("problem", CASES)
 def test_sensitivity_matches_central_differences_of_highs(problem):
     """Each field of `sensitivity` against central differences of HiGHS-solved
-    rho* (arrays along a random direction), with HiGHS and the IPM inside."""
+    rho* (arrays along a random direction), with HiGHS and the IPM inside, and
+    of `sensitivity_at` from the x*, y* of `solve` (HiGHS, solved once)."""
     got = {type(s).__name__: sensitivity(problem, s) for s in (HiGHS(), IPM())}
+    solution = solve(problem)
+    got["solve"] = sensitivity_at(problem, solution.lp.x, solution.lp.y, solution.status)
+    assert int(got["solve"].status) == int(solution.status)
+    np.testing.assert_allclose(float(got["solve"].rho), highs_rho(problem), rtol=1e-10)
     assert int(got["HiGHS"].status) == int(solve(problem).status)
     np.testing.assert_allclose(float(got["HiGHS"].rho), highs_rho(problem), rtol=1e-10)
     fields = {name: FIELDS[name] for name in ("p_max_object", "p_max_finger", "mu_s", "rews",
@@ -215,3 +221,29 @@ def test_sensitivity_matches_central_differences_of_highs(problem):
     for sens in got.values():
         np.testing.assert_allclose(float(jnp.sum(sens.rews * problem.rews)), float(sens.rho),
                                    rtol=1e-10)
+
+
+def test_sensitivity_at_batch_keeps_each_grasps_status_and_hides_the_unsolved():
+    """`sensitivity_at_batch` from one batched `solve` (IPM): where solved, equal
+    to `sensitivity` of that grasp alone with HiGHS inside (its own LP solve);
+    a friction-infeasible grasp (mu_eq <= 0) keeps solve's status and has NaN
+    in every field, without touching the others."""
+    from jaxgrasp.sensitivity import derivative_fields
+
+    problems = [random_problem(100 + k, p_max=0.002) for k in range(3)]
+    problems[1] = problems[1].replace(mu_s=jnp.asarray(0.01))
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *problems)
+    solution = solve(batch, IPM())
+    got = sensitivity_at_batch(batch, solution.lp.x, solution.lp.y, jnp.asarray(solution.status))
+    np.testing.assert_array_equal(np.asarray(got.status), solution.status)
+    assert solution.status[1] == Status.FRICTION_INFEASIBLE
+    for name in ("rho",) + derivative_fields():
+        assert np.all(np.isnan(np.asarray(getattr(got, name))[1])), name
+    for k in (0, 2):
+        assert solution.status[k] in (Status.GRASPABLE, Status.CANNOT_GRASP)
+        alone = sensitivity(problems[k], HiGHS())
+        np.testing.assert_allclose(float(got.rho[k]), float(alone.rho), rtol=1e-9)
+        for name in derivative_fields():
+            np.testing.assert_allclose(np.asarray(getattr(got, name))[k],
+                                       np.asarray(getattr(alone, name)), rtol=1e-6, atol=1e-8,
+                                       err_msg=name)
