@@ -8,7 +8,7 @@ proposed (29), conventional (6), conventional at matched strength and scaled by
 1.5 / 2 / 2.5 (jaxgrasp.fig7). Every setting runs --trials seeded trials in
 MJX (vmapped, in chunks); the first --check-c of them are rerun in MuJoCo C
 and the group agreement is reported. Writes fig7.json and fig7.png under --out
-and prints the table. The same as `jaxgrasp simulate --keyframe table2`.
+and prints the table. The same as `jaxgrasp simulate --keyframe table2 --out DIR`.
 """
 
 import argparse

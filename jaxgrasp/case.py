@@ -194,6 +194,16 @@ def case_chain(joint_mask, jacobian_dq):
     return chain_indices(support, joint_mask.shape[-1])
 
 
+def _jacobian_columns(contact_list) -> int | None:
+    """The number of columns of the first contact's Jacobian (the joint count),
+    None where it is not a list of lists (its own check names it then)."""
+    try:
+        row = contact_list[0]["jacobian"][0]
+    except (TypeError, KeyError, IndexError):
+        return None
+    return len(row) if isinstance(row, list) else None
+
+
 def parse_case(obj: Any) -> GraspProblem:
     """Validate one decoded JSON case and build its GraspProblem (float64)."""
     _check_fields(obj, "", TOP_FIELDS,
@@ -221,6 +231,10 @@ def parse_case(obj: Any) -> GraspProblem:
         p_max[name] = _number(obj.get(name, 0.0), name, nonnegative=True)
     tau_max = _array(obj["tau_max"], "tau_max", (None,), positive=True)
     nq = tau_max.shape[0]
+    columns = _jacobian_columns(obj["contacts"])
+    if columns is not None and columns != nq:
+        raise CaseError("tau_max", f"expected {columns} values, one per joint "
+                        f"(contacts[0].jacobian has {columns} columns), got {nq}")
     stiffness = None
     if obj.get("stiffness") is not None:
         stiffness = _array(obj["stiffness"], "stiffness", (nq,), positive=True)

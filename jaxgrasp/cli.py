@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -44,16 +45,40 @@ def _enable_x64():
     jax.config.update("jax_enable_x64", True)
 
 
-def _cases(path):
-    """(label, line number or None, text) for each case in a .json or .jsonl file."""
-    with open(path) as f:
-        text = f.read()
-    if path.endswith(".jsonl"):
-        for number, line in enumerate(text.splitlines(), start=1):
-            if line.strip():
-                yield f"{path} line {number}", number, line
-    else:
-        yield path, None, text
+class InputError(ValueError):
+    """An input file that cannot be read (exit 1); the message names the file."""
+
+
+def _cases(path) -> list:
+    """(label, line number or None, text) for each case in a .json or .jsonl file.
+
+    Raises InputError where the file is missing, a directory, unreadable or
+    not UTF-8, and for a .jsonl file with no case (blank lines are skipped).
+    """
+    if not os.path.exists(path):
+        raise InputError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise InputError(f"{path}: is a directory; expected a .json case file or a .jsonl "
+                         "file of cases")
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise InputError(f"{path}: {e.strerror}") from None
+    if not path.endswith(".jsonl"):
+        return [(path, None, text)]
+    cases = [(f"{path} line {number}", number, line)
+             for number, line in enumerate(text.splitlines(), start=1) if line.strip()]
+    if not cases:
+        raise InputError(f"{path}: no cases (expected one JSON case per line)")
+    return cases
+
+
+def _invalid_record(path, line, message) -> dict:
+    """The --json record of a case that could not be parsed (status invalid_input)."""
+    return {"case": path, "line": line, "status": "invalid_input", "error": message}
 
 
 def format_solution(label: str, record: dict) -> str:
@@ -159,11 +184,13 @@ def cmd_solve(args) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if not os.path.exists(args.case):
-        print(f"error: {args.case}: no such file", file=sys.stderr)
+    try:
+        cases = _cases(args.case)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 1
     entries = []  # (label, line, problem or error message)
-    for label, line, text in _cases(args.case):
+    for label, line, text in cases:
         try:
             entries.append((label, line, parse_case(decode(text))))
         except CaseError as e:
@@ -174,8 +201,7 @@ def cmd_solve(args) -> int:
     for i, (label, line, item) in enumerate(entries):
         if isinstance(item, str):
             if args.json:
-                print(json.dumps({"case": args.case, "line": line, "status": "invalid_input",
-                                  "error": item}))
+                print(json.dumps(_invalid_record(args.case, line, item)))
             else:
                 print(f"error: {item}", file=sys.stderr)
         elif args.json:
@@ -206,6 +232,8 @@ def _floats(text: str, option: str, count: int | None = None):
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise UsageError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise UsageError(f"{option}: expected finite numbers, got {text!r}")
     if count is not None and len(values) != count:
         raise UsageError(f"{option}: expected {count} numbers, got {len(values)}")
     return values
@@ -240,11 +268,12 @@ def _hand_object_fingers(args):
 
 def _problem_settings(args) -> dict:
     """Keyword arguments of contacts.grasp_problem from the grasp options."""
-    for option in ("load", "mu_s", "p_max_object", "p_max_finger"):
-        if not getattr(args, option) > 0:
+    for option in ("load", "mu_s"):
+        if not (math.isfinite(getattr(args, option)) and getattr(args, option) > 0):
             raise UsageError(f"{_opt(args, option)}: expected a positive number")
-    if args.mu_m < 0:
-        raise UsageError(f"{_opt(args, 'mu_m')}: expected a number >= 0")
+    for option in ("mu_m", "p_max_object", "p_max_finger"):  # P_max = 0: no uncertainty
+        if not (math.isfinite(getattr(args, option)) and getattr(args, option) >= 0):
+            raise UsageError(f"{_opt(args, option)}: expected a number >= 0")
     if args.facets < 3:
         raise UsageError(f"{_opt(args, 'facets')}: expected an integer >= 3")
     gravity = _floats(args.gravity, _opt(args, "gravity"), 3)
@@ -336,7 +365,8 @@ def _posture(args, hand):
     if args.keyframe is not None:
         names = [hand.mj.key(k).name for k in range(hand.mj.nkey)]
         if args.keyframe not in names:
-            raise UsageError(f"{_opt(args, 'keyframe')}: {hand.name!r} has keyframes {names}")
+            raise UsageError(f"{_opt(args, 'keyframe')}: {hand.name!r} has no keyframe "
+                             f"{args.keyframe!r}; its keyframes are {names}")
         return np.array(hand.mj.key(args.keyframe).qpos)
     return np.array(_floats(args.q, _opt(args, "q"), hand.num_joints))
 
@@ -573,10 +603,12 @@ def cmd_rank(args) -> int:
         print(_simulated_line(simulated))
     spearman = "n/a" if found["spearman"] is None else f"{found['spearman']:.3f}"
     best_rank = found["conventional_best_rank_by_29"]
+    best = ("no candidate is solved by both" if found["conventional_best"] is None else
+            f"the best by (6) (candidate {found['conventional_best']}) ranks "
+            f"{'n/a' if best_rank is None else best_rank + 1} by (29)")
     print(f"Spearman rank correlation of (29) and (6) over {found['solved_by_both']} candidates: "
           f"{spearman}; {len(found['swapped_pairs_in_top'])} pairs of the top {args.top} swap "
-          f"order under (6); the best by (6) (candidate {found['conventional_best']}) ranks "
-          f"{'n/a' if best_rank is None else best_rank + 1} by (29)")
+          f"order under (6); {best}")
     print(f"wrote {out / 'rank.jsonl'}, {out / 'rank_summary.json'}, {out / 'rank.png'} "
           f"(sampling {sampled.seconds:.1f} s, scoring {sum(run.seconds):.1f} s)")
     return 0
@@ -695,23 +727,38 @@ def cmd_capacity(args) -> int:
         raise UsageError("give exactly one of --load, --cm-box and --force")
     kind = chosen[0]
     solver = _solver(args.solver)
-    if not os.path.exists(args.case):
-        raise UsageError(f"{args.case}: no such file")
+    if kind == "cm_box":
+        box = _floats(args.cm_box, "--cm-box", 3)
+        if min(box) < 0 or not any(box):
+            raise UsageError(f"--cm-box: expected half-widths >= 0, not all 0, got {args.cm_box!r}")
+    elif kind == "force":
+        force = _floats(args.force, "--force", 3)
+        if not any(force):
+            raise UsageError("--force: expected a nonzero direction")
+    try:
+        cases = _cases(args.case)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     bad = 0
-    for label, line, text in _cases(args.case):
+    for label, line, text in cases:
         try:
             problem = parse_case(decode(text))
         except CaseError as e:
             bad += 1
-            print(f"error: {label}: {e}", file=sys.stderr)
+            if args.json:
+                print(json.dumps({**_invalid_record(args.case, line, f"{label}: {e}"),
+                                  "kind": kind, "t": None}))
+            else:
+                print(f"error: {label}: {e}", file=sys.stderr)
             continue
         rews = np.asarray(problem.rews)
         if kind == "load":
             base, direction = capacity.load_directions(rews)
         elif kind == "cm_box":
-            base, direction = capacity.cm_directions(rews, _floats(args.cm_box, "--cm-box", 3))
+            base, direction = capacity.cm_directions(rews, box)
         else:
-            base, direction = capacity.force_directions(rews, _floats(args.force, "--force", 3))
+            base, direction = capacity.force_directions(rews, force)
         result = capacity.solve_capacity(problem, base, direction, solver=solver)
         status = capacity.CapacityStatus(int(result.status))
         t = None if np.isnan(result.t) else float(result.t)
@@ -757,7 +804,8 @@ def _posture_options(p):
 def _run_options(p, chunk_size: int, out: str | None, out_help: str):
     """Options of the resumable sweep commands (fig6, candidates, rank)."""
     p.add_argument("--config", help="a TOML or YAML file of this command's options "
-                   "(configs/fig6.toml; options given here override it)")
+                   "(e.g. configs/fig6.toml, configs/rank.yaml, configs/search.toml; options "
+                   "given here override it)")
     p.add_argument("--out", default=out, help=out_help + ("" if out else " (required)"))
     p.add_argument("--solver", default="auto", help="auto (default: the batched IPM for FPC "
                    "LPs, HiGHS for soft-finger ones, the fastest exact choice in "
@@ -848,8 +896,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=int, default=50, help="trials per MJX call")
     p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--out", default="experiments/results/fig7",
-                   help="output folder (fig7.json, fig7.png)")
+    p.add_argument("--out", required=True,
+                   help="output folder (fig7.json, fig7.png; experiments/fig7_mjx.py writes "
+                   "the committed experiments/results/fig7)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")

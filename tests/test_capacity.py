@@ -69,3 +69,30 @@ def test_capacity_command(capsys):
     assert record["status"] == "optimal" and record["t"] == pytest.approx(expected, rel=1e-7)
     assert main(["capacity", case, "--load", "--force", "1,0,0"]) == 2
     assert "exactly one of" in capsys.readouterr().err
+    assert main(["capacity", case, "--force", "0,0,0"]) == 2
+    assert "--force: expected a nonzero direction" in capsys.readouterr().err
+    assert main(["capacity", case, "--cm-box", "0,0,0"]) == 2
+    assert "--cm-box: expected half-widths >= 0, not all 0" in capsys.readouterr().err
+
+
+def test_capacity_jsonl_gives_every_line_a_record(tmp_path, capsys):
+    """With --json, a bad line of a .jsonl gets its own invalid_input record
+    (line number and error) in order among the good ones, as in `solve`;
+    the good lines' t are those of each case alone; exit 1."""
+    import json
+
+    from jaxgrasp.cli import main
+
+    good = open("configs/cases/table2_fpc_uncertain.json").read().replace("\n", " ")
+    bad = json.loads(good)
+    bad["mu_s"] = "high"
+    path = tmp_path / "mixed.jsonl"
+    path.write_text("\n".join([good, json.dumps(bad), "", good]) + "\n")
+    assert main(["capacity", str(path), "--load", "--json"]) == 1
+    records = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
+    assert [r["line"] for r in records] == [1, 2, 4]
+    assert records[1]["status"] == "invalid_input" and records[1]["t"] is None
+    assert "line 2" in records[1]["error"] and "field 'mu_s'" in records[1]["error"]
+    expected = 1.0 / float(solve(table2.table2_problem("fpc", "uncertain")).rho)
+    for r in (records[0], records[2]):
+        assert r["status"] == "optimal" and r["t"] == pytest.approx(expected, rel=1e-7)

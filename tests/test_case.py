@@ -96,6 +96,8 @@ BAD = [
     ("negative radius", ["contacts", 0, "radius"], -0.01, False, "contacts[0].radius", "> 0"),
     ("bad facets", ["facets"], 2, False, "facets", "integer >= 3"),
     ("stiffness length", ["stiffness"], [1.0, 2.0], False, "stiffness", "expected shape (12)"),
+    ("tau_max length", ["tau_max"], [0.5] * 11, False, "tau_max",
+     "expected 12 values, one per joint (contacts[0].jacobian has 12 columns), got 11"),
     ("negative cm box", ["rews"], {"load": 1, "gravity": [0, -1, 0], "cm_deviation": [-1, 0, 0]},
      False, "rews.cm_deviation", ">= 0"),
 ]

@@ -67,6 +67,33 @@ def test_missing_file_and_unknown_solver(capsys):
     assert "expected one of" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", [["solve"], ["capacity", "--load"]])
+def test_unreadable_case_files_get_one_error_line(tmp_path, capsys, command):
+    """A directory, a file that is not UTF-8, an empty .jsonl and a missing
+    file: `error: PATH: ...` and exit 1 from solve and capacity alike, no
+    traceback and no records."""
+    (tmp_path / "bytes.json").write_bytes(bytes(range(128, 228)))
+    (tmp_path / "empty.jsonl").write_text("\n  \n")
+    for path, fragment in ((tmp_path, "is a directory"),
+                           (tmp_path / "bytes.json", "not UTF-8 text"),
+                           (tmp_path / "empty.jsonl", "no cases"),
+                           (tmp_path / "missing.json", "no such file")):
+        argv = [command[0], str(path), *command[1:], "--json"]
+        assert main(argv) == 1, argv
+        captured = capsys.readouterr()
+        assert captured.err.startswith(f"error: {path}: {fragment}"), captured.err
+        assert captured.err.count("\n") == 1, captured.err
+        assert captured.out == ""
+
+
+def test_simulate_needs_an_out_folder(capsys):
+    """No default --out: a run never writes over the committed Fig. 7 results."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--keyframe", "table2", "--trials", "1"])
+    assert exit_.value.code == 2
+    assert "--out" in capsys.readouterr().err
+
+
 def test_table2_prints_ours_beside_papers(capsys):
     assert main(["table2"]) == 0
     out = capsys.readouterr().out

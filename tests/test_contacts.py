@@ -254,8 +254,17 @@ def test_case_command_round_trip_matches_table2(tmp_path, capsys):
     (["--object", "cylinder:r=-1,h=0.02", "--keyframe", "table2"], "--object: object.r"),
     (["--fingers", "thumb,pinky", "--keyframe", "table2"], "--fingers: finger: unknown finger 'pinky'"),
     (["--q", "1,2"], "--q: expected 12 numbers, got 2"),
-    (["--keyframe", "nope"], "--keyframe: 'kanazawa_standin' has keyframes ['table2']"),
+    (["--keyframe", "nope"],
+     "--keyframe: 'kanazawa_standin' has no keyframe 'nope'; its keyframes are ['table2']"),
     (["--keyframe", "table2", "--mu-s", "-1"], "--mu-s: expected a positive number"),
+    (["--keyframe", "table2", "--p-max-object", "-0.001"],
+     "--p-max-object: expected a number >= 0"),
+    (["--keyframe", "table2", "--p-max-finger", "inf"], "--p-max-finger: expected a number >= 0"),
+    (["--keyframe", "table2", "--load", "nan"], "--load: expected a positive number"),
+    (["--keyframe", "table2", "--cm-box", "nan,0,0"],
+     "--cm-box: expected finite numbers, got 'nan,0,0'"),
+    (["--keyframe", "table2", "--gravity", "inf,1,0"], "--gravity: expected finite numbers"),
+    (["--keyframe", "table2", "--object-pose", "nan,0,0"], "--object-pose: expected finite"),
     (["--keyframe", "table2", "--object-pose", "1,2"], "--object-pose: expected x,y,z or"),
 ])
 def test_case_command_rejects_bad_options(capsys, argv, fragment):
@@ -264,6 +273,22 @@ def test_case_command_rejects_bad_options(capsys, argv, fragment):
     assert main(["case", *argv]) == 2
     captured = capsys.readouterr()
     assert fragment in captured.err and captured.out == ""
+
+
+def test_case_command_takes_p_max_zero(capsys):
+    """P_max = 0 (no contact uncertainty, Fig. 6's first curve) is a case: its
+    rho* equals that of the Table II problem with both P_max set to 0."""
+    from jaxgrasp.case import parse_case
+    from jaxgrasp.cli import main
+
+    assert main(["case", "--keyframe", "table2", "--p-max-object", "0",
+                 "--p-max-finger", "0"]) == 0
+    case = json.loads(capsys.readouterr().out)
+    assert case["p_max_object"] == 0.0 and case["p_max_finger"] == 0.0
+    problem = table2.table2_problem("fpc", "uncertain")
+    direct = solve(problem.replace(p_max_object=jnp.asarray(0.0), p_max_finger=jnp.asarray(0.0)))
+    ours = solve(parse_case(case))
+    assert float(ours.rho) == pytest.approx(float(direct.rho), rel=1e-9)
 
 
 def test_candidates_on_a_mesh_under_an_object_pose(standin):

@@ -168,6 +168,28 @@ def test_rank_deficient_batch_item_is_invalid_and_others_solved(make_problem):
     assert solution[1].to_dict()["rho"] is None
 
 
+@pytest.mark.parametrize("field,value", [("p_max_object", -0.003), ("p_max_finger", -0.003),
+                                         ("mu_s", -0.3), ("mu_m", -0.001),
+                                         ("mu_s", float("nan")), ("p_max_finger", float("inf"))])
+def test_negative_or_non_finite_scalar_data_is_invalid_input(make_problem, field, value):
+    """A negative (or non-finite) P_max or friction coefficient is not data of
+    (29): invalid_input with no rho*, never numbers (a negative P_max used to
+    shrink the margins' shift and give a smaller rho*); the other grasp of the
+    batch is solved as alone. mu_s = 0 is data, and friction-infeasible (19)."""
+    import jax
+    good = make_problem(0, model="soft")
+    bad = good.replace(**{field: jnp.asarray(value)})
+    batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), good, bad)
+    solution = solve(batch)
+    assert solution.statuses[1] is Status.INVALID_INPUT
+    assert solution[1].to_dict()["rho"] is None
+    alone = solve(good)
+    assert solution.statuses[0] is Status(int(alone.status))
+    assert float(solution.rho[0]) == pytest.approx(float(alone.rho), rel=1e-12)
+    frictionless = solve(good.replace(mu_s=jnp.asarray(0.0)))
+    assert Status(int(frictionless.status)) is Status.FRICTION_INFEASIBLE
+
+
 def test_table2_fpc_proposed_internal_forces():
     """Hand-independent (NOTES.md): within 0.5 % of the paper's forces."""
     solution = solve(table2.table2_problem("fpc", "uncertain"))
