@@ -238,7 +238,7 @@ class GraspSolution:
         return {
             "status": status.label,
             "message": status.message,
-            "rho": float(out.rho) if solved else None,
+            "rho": float(out.rho) + 0.0 if solved else None,  # + 0.0: never "-0.0"
             "violation": None if np.isnan(self.violation) else float(self.violation),
             "gamma": arr(out.gamma),
             "internal_wrenches": arr(out.internal_wrenches),
