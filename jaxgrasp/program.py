@@ -213,13 +213,15 @@ def collapsed_lp(rows: WrenchRows, E, external) -> LP:
 
 def validity(problem: GraspProblem, full_rank):
     """Inputs the LP can be built from: full-rank G with internal forces, P° < 2 rad,
-    finite data, positive torque limits, and P°max, P^F_max, mu_s, mu_m >= 0 (a
-    negative P_max or friction coefficient is not data of (29); mu_s = 0 is, and
-    is friction-infeasible by (19))."""
+    finite data, positive torque limits, and P°max, P^F_max, mu_s >= 0, and for
+    the soft finger mu_m >= 0 (a negative P_max or friction coefficient is not
+    data of (29); mu_s = 0 is, and is friction-infeasible by (19); an FPC LP
+    does not read mu_m)."""
     contacts = problem.contacts
     if contacts.num_contacts * problem.model.wrench_dim <= 6:  # no internal forces
         return jnp.zeros((), bool)
-    scalars = (problem.p_max_object, problem.p_max_finger, problem.mu_s, problem.mu_m)
+    scalars = (problem.p_max_object, problem.p_max_finger, problem.mu_s) + (
+        (problem.mu_m,) if problem.model is ContactModel.SOFT else ())
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in (
         contacts.position, contacts.normal, contacts.tangent, contacts.curvature,
         contacts.jacobian, contacts.jacobian_dq, problem.rews, problem.tau_max) + scalars]))
