@@ -1,6 +1,6 @@
 """The `jaxgrasp` command: a thin layer over the Python API.
 
-  jaxgrasp solve CASE.json [--json] [--solver highs|pdhg|ipm]
+  jaxgrasp solve CASE.json [--json] [--solver highs|ipm|pdhg|auto]
   jaxgrasp solve CASES.jsonl --json        one JSON object per input line, in order
   jaxgrasp table2 [--json]                 the paper's Table II beside ours (stand-in hand)
   jaxgrasp case --hand H --object O (--q Q | --keyframe K) [--fingers F,..] > case.json
@@ -177,11 +177,10 @@ def solve_all(problems, solver, sensitivities=False):
 
 def cmd_solve(args) -> int:
     from .case import CaseError, decode, parse_case
-    from .lp import get_solver
 
     try:
-        solver = get_solver(args.solver)
-    except ValueError as e:
+        solver = _solver(args.solver)
+    except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
@@ -310,9 +309,9 @@ def _solver(name: str, where: str = "--solver"):
     from .lp import get_solver
 
     try:
-        return get_solver(name)
+        return get_solver(name, where)
     except ValueError as e:
-        raise UsageError(f"{where}: {e}") from None
+        raise UsageError(str(e)) from None
 
 
 def _opt(args, dest: str) -> str:
@@ -833,7 +832,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("case", help="a .json case file or a .jsonl file of cases, one per line")
     p.add_argument("--json", action="store_true", help="print JSON (one object per case)")
     p.add_argument("--solver", default="highs",
-                   help="LP solver: highs (default, float64 reference), pdhg, ipm")
+                   help="LP solver: highs (default, float64 reference), ipm, pdhg, or auto "
+                   "(the IPM for FPC, HiGHS for soft)")
     p.add_argument("--sensitivity", action="store_true",
                    help="also d rho*/d(P_max, mu, REWS, tau_max, contact positions) "
                    "(envelope theorem, from the solve's own primal and dual solution)")
@@ -894,7 +894,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--collide", choices=["fingertips", "all"], default="fingertips",
                    help="hand geoms that touch the object (default: the fingertips)")
     p.add_argument("--chunk-size", type=int, default=50, help="trials per MJX call")
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.add_argument("--solver", default="highs", help="highs (default), ipm, pdhg, auto")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True,
                    help="output folder (fig7.json, fig7.png; experiments/fig7_mjx.py writes "
@@ -906,7 +906,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cm-box", help="CM-box half-widths DX,DY,DZ [m] scaled by t, at the case's load")
     p.add_argument("--force", help="an extra force FX,FY,FZ [N] at the CM scaled by t")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--solver", default="highs", help="highs (default), pdhg, ipm")
+    p.add_argument("--solver", default="highs", help="highs (default), ipm, pdhg, auto")
     p.set_defaults(func=cmd_capacity)
     p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in",
                        allow_abbrev=False)

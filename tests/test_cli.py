@@ -64,7 +64,17 @@ def test_missing_file_and_unknown_solver(capsys):
     assert main(["solve", "no/such/case.json"]) == 1
     assert "no such file" in capsys.readouterr().err
     assert main(["solve", str(CASES / "table2_fpc_uncertain.json"), "--solver", "cplex"]) == 2
-    assert "expected one of" in capsys.readouterr().err
+    assert capsys.readouterr().err == UNKNOWN_SOLVER
+
+
+UNKNOWN_SOLVER = "error: --solver: expected one of ['auto', 'highs', 'ipm', 'pdhg'], got 'cplex'\n"
+
+
+@pytest.mark.parametrize("command", [["capacity", str(CASES / "table2_fpc_uncertain.json"), "--load"],
+                                     ["fig6", "--out", "unused"]])
+def test_every_command_names_an_unknown_solver_alike(command, capsys):
+    assert main(command + ["--solver", "cplex"]) == 2
+    assert capsys.readouterr().err == UNKNOWN_SOLVER
 
 
 @pytest.mark.parametrize("command", [["solve"], ["capacity", "--load"]])

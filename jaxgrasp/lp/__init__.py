@@ -16,12 +16,16 @@ from .solution import LPSolution, LPStatus
 SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": Auto}
 
 
-def get_solver(name: str):
-    """The solver registered under `name` (CLI --solver), default-configured."""
+def get_solver(name: str, field: str = "solver"):
+    """The solver registered under `name` (CLI --solver), default-configured.
+
+    An unknown name raises ValueError naming `field` (the option or config
+    field it came from) and the registered names.
+    """
     try:
         return SOLVERS[name]()
     except KeyError:
-        raise ValueError(f"solver: expected one of {sorted(SOLVERS)}, got {name!r}") from None
+        raise ValueError(f"{field}: expected one of {sorted(SOLVERS)}, got {name!r}") from None
 
 
 __all__ = ["Auto", "IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
