@@ -51,7 +51,12 @@ def soft_cone_rows(normal, t1, t2, mu, mu_m, facets: int):
 def equivalent_friction(mu_s, mu_m, theta_max):
     """(19): mu_eq = tan(atan mu_s - theta_max), mu_m,eq = cos(theta_max) mu_m.
 
-    mu_eq <= 0 means no internal force is robust to that normal uncertainty.
+    mu_eq <= 0 means no internal force is robust to that normal uncertainty:
+    the half-angle atan mu_s - theta_max is not positive. theta_max (9) goes up
+    to pi, so the angle can fall below -pi/2, where the tangent wraps round to
+    positive values; mu_eq is 0 there, so the test mu_eq > 0 is that of the
+    angle for every theta_max.
     """
-    mu_eq = jnp.tan(jnp.arctan(mu_s) - theta_max)
+    angle = jnp.arctan(mu_s) - theta_max
+    mu_eq = jnp.where(angle > -0.5 * jnp.pi, jnp.tan(angle), 0.0)
     return mu_eq, jnp.cos(theta_max) * mu_m

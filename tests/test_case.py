@@ -10,6 +10,7 @@ import pytest
 from jaxgrasp import table2
 from jaxgrasp.case import CaseError, decode, parse_case, problem_to_case
 from jaxgrasp.solve import solve
+from jaxgrasp.types import Status
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -125,6 +126,22 @@ def test_rank_deficient_contacts(fpc_case):
         case["contacts"][i]["position"] = [x, 0.0, 0.0]
     with pytest.raises(CaseError, match="rank 5 < 6"):
         parse_case(case)
+
+
+@pytest.mark.parametrize("tau_scale", [1.0, 2.0])
+def test_a_normal_that_can_tilt_past_the_cone_is_friction_infeasible(soft_case, tau_scale):
+    # C1 on a 1.8 mm radius: P° = 3 mm tilts its normal by up to 2 asin(3 / 3.6) = 1.97 rad
+    # (9), past atan(mu_s), so no internal force is robust (19). It is also past
+    # atan(mu_s) + pi/2, where tan(atan mu_s - theta_max) wraps round to +9.2: read as a
+    # wider cone, this grasp came out graspable (tau_max doubled) or cannot_grasp.
+    case = copy.deepcopy(soft_case)
+    case["contacts"][0]["radius"] = 0.0018
+    case["tau_max"] = [tau_scale * t for t in case["tau_max"]]
+    theta_max = 2 * np.arcsin(case["p_max_object"] / (2 * 0.0018))
+    assert theta_max > np.arctan(case["mu_s"]) + np.pi / 2
+    solution = solve(parse_case(case))
+    assert solution.statuses == [Status.FRICTION_INFEASIBLE]
+    assert float(solution.margins.mu_eq[0]) <= 0.0 < float(solution.margins.mu_eq[1])
 
 
 def test_nan_token_and_broken_json_are_refused():

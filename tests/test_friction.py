@@ -76,6 +76,15 @@ def test_soft_rows_linear_model_boundary():
     assert (rows @ w).min() == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.parametrize("theta", [0.2916, 0.5, 1.5, 1.8, 1.97, 2.5, 3.1])
+def test_equivalent_friction_is_not_positive_once_the_normal_can_tilt_past_the_cone(theta):
+    # atan(0.3) = 0.29146 rad: beyond it no cone is left. Past atan(0.3) + pi/2 = 1.862 rad
+    # tan(atan(0.3) - theta) wraps round to positive values (1.97 rad: +9.2).
+    assert np.arctan(0.3) - theta < 0
+    mu_eq, _ = friction.equivalent_friction(0.3, 0.1, theta)
+    assert float(mu_eq) <= 0.0
+
+
 @pytest.mark.parametrize("theta", [0.0, 0.05, 0.2])
 def test_equivalent_friction_closed_form(theta):
     mu_eq, mu_m_eq = friction.equivalent_friction(0.3, 0.1, theta)
