@@ -14,9 +14,16 @@ keep 0 <= t <= T_CAP. Uses:
   - largest CM deviation at a fixed load: a_l = the load, b_l = the moments of
     the CM-box corners (`cm_directions`);
   - largest disturbance force along f: a = the REWS, b_l = [f; 0] (`force_directions`).
+The t with a supported REWS form an interval (the LP's feasible set is
+convex). It holds 0 for the load and the CM box, whose REWS at t contains the
+one at every smaller t; an extra force can turn an unsupported REWS into a
+supported one (a lift against the load), so the interval may start above 0.
+A second LP, min t on the same rows, finds its start: above ZERO_TOL, the
+case's REWS itself is not supported.
 Statuses: optimal; unbounded (t reached T_CAP: the direction costs nothing);
 infeasible_at_zero (the a_l alone are not supported); invalid_input;
-not_converged. t is NaN unless optimal or unbounded.
+not_converged; friction_infeasible (some mu_eq <= 0 (19), as `solve` says).
+t is NaN unless optimal or unbounded.
 """
 
 from __future__ import annotations
@@ -34,6 +41,8 @@ from .program import enumerate_signs, external_part, grasp_terms, program_rows, 
 from .types import LP, GraspProblem, pytree_dataclass
 
 T_CAP = 1e6
+# The least supported t above which t = 0 (the case's REWS) counts as unsupported.
+ZERO_TOL = 1e-7
 
 
 class CapacityStatus(enum.IntEnum):
@@ -42,6 +51,7 @@ class CapacityStatus(enum.IntEnum):
     INFEASIBLE_AT_ZERO = 2
     INVALID_INPUT = 3
     NOT_CONVERGED = 4
+    FRICTION_INFEASIBLE = 5
 
     @property
     def label(self) -> str:
@@ -58,8 +68,11 @@ class Capacity:
     gamma: jax.Array
 
 
-def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array]:
-    """The LP over x = [gamma; t] for one grasp; base, direction (nv, 6). Returns (lp, valid)."""
+def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array, jax.Array]:
+    """The LP over x = [gamma; t] for one grasp; base, direction (nv, 6).
+
+    Returns (lp, valid, friction_feasible): `program.validity` and mu_eq > 0 (19).
+    """
     G_pinv, E, full_rank = grasp_terms(problem)
     margins = margins_lib.compute_margins(problem, G_pinv)
     rows = enumerate_signs(problem, program_rows(problem, margins))
@@ -73,29 +86,47 @@ def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array]:
     A = jnp.concatenate([jnp.concatenate([gamma_part, t_part], axis=1), bounds])
     b = jnp.concatenate([rhs, jnp.array([0.0, T_CAP])])
     c = jnp.zeros(ng + 1).at[ng].set(-1.0)
-    return LP(c=c, A=A, b=b), validity(problem, full_rank) & margins.friction_feasible
+    return LP(c=c, A=A, b=b), validity(problem, full_rank), margins.friction_feasible
 
 
-def solve_capacity(problem: GraspProblem, base, direction, solver=None, mask=None) -> Capacity:
+def solve_capacity(problem: GraspProblem, base, direction, solver=None, mask=None,
+                   check_base=True) -> Capacity:
     """Largest t for one grasp or a batch (leading axis on problem, base, direction);
-    mask (batch,): lanes to solve (the others are reported invalid_input)."""
+    mask (batch,): lanes to solve (the others are reported invalid_input).
+
+    check_base: also solve min t, so that a base REWS that is not supported is
+    infeasible_at_zero even where some t > 0 is supported (an extra force).
+    Needless, and skipped with False, where the REWS at t contains the base
+    (`load_directions`, `cm_directions`: the base is a convex combination).
+    """
     solver = HiGHS() if solver is None else solver
     batched = np.ndim(problem.rews) == 3
     build = jax.jit(jax.vmap(capacity_lp) if batched else capacity_lp)
-    lp, valid = build(problem, jnp.asarray(base), jnp.asarray(direction))
+    lp, valid, feasible = build(problem, jnp.asarray(base), jnp.asarray(direction))
     valid = np.atleast_1d(np.asarray(valid))
+    feasible = np.atleast_1d(np.asarray(feasible))
     if mask is not None:
         valid = valid & np.atleast_1d(np.asarray(mask, bool))
-    sol = solver.solve(lp, mask=valid)
+    solved = valid & feasible
+    sol = solver.solve(lp, mask=solved)
     lp_status = np.atleast_1d(np.asarray(sol.status))
     x = np.atleast_2d(np.asarray(sol.x, dtype=float))
-    t = x[:, -1]
-    status = np.full(lp_status.shape, int(CapacityStatus.NOT_CONVERGED))
+    t = x[:, -1] + 0.0  # never -0.0
     optimal = lp_status == LPStatus.OPTIMAL
+    t_low = np.zeros_like(t)
+    if check_base:
+        lowest = solver.solve(lp.replace(c=-lp.c), mask=solved)  # where the interval starts
+        optimal &= np.atleast_1d(np.asarray(lowest.status)) == LPStatus.OPTIMAL
+        t_low = np.atleast_2d(np.asarray(lowest.x, dtype=float))[:, -1]
+    status = np.full(lp_status.shape, int(CapacityStatus.NOT_CONVERGED))
     status[optimal] = CapacityStatus.OPTIMAL
     status[optimal & (t >= T_CAP * (1 - 1e-9))] = CapacityStatus.UNBOUNDED
-    status[lp_status == LPStatus.PRIMAL_INFEASIBLE] = CapacityStatus.INFEASIBLE_AT_ZERO
+    above_zero = optimal & (t_low > ZERO_TOL)
+    status[above_zero | (lp_status == LPStatus.PRIMAL_INFEASIBLE)] = (
+        CapacityStatus.INFEASIBLE_AT_ZERO)
+    status[valid & ~feasible] = CapacityStatus.FRICTION_INFEASIBLE
     status[~valid] = CapacityStatus.INVALID_INPUT
+    optimal &= ~above_zero
     t = np.where(optimal, t, np.nan)
     gamma = np.where(optimal[:, None], x[:, :-1], np.nan)
     if not batched:

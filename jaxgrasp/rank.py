@@ -63,7 +63,7 @@ def score(result: candidates.CandidateResult, hand, settings: dict, solver=None)
     rews = np.asarray(problem.rews)
     base, direction = zip(*(capacity.cm_directions(r, (CM_UNIT, 0.0, CM_UNIT)) for r in rews))
     cm = capacity.solve_capacity(problem, np.stack(base), np.stack(direction), solver=solver,
-                                 mask=_solved(status))
+                                 mask=_solved(status), check_base=False)
     cm_ok = np.asarray(cm.status) == capacity.CapacityStatus.OPTIMAL
     max_cm = np.where(cm_ok, np.asarray(cm.t), np.nan)
     load = settings.get("load", 1.0)

@@ -103,7 +103,8 @@ def feasibility_lp(lp: LP) -> LP:
 _feasibility_lp = jax.jit(feasibility_lp)
 
 
-def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol):
+def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol,
+                 certificates=True):
     """Status per grasp (int32) from the validity flags, the LP status, rho*
     and the phase-1 violation (NaN where phase 1 was not run or did not
     converge). Traceable: `solve` calls it on host arrays, and
@@ -111,8 +112,15 @@ def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_
 
     The first condition that holds decides: invalid input; mu_eq <= 0 (19);
     an unbounded LP (invalid data); no optimum and a phase-1 violation above
-    the tolerance, or an infeasibility certificate (friction-infeasible);
+    the tolerance, or, with `certificates` and where phase 1 gave no
+    violation, the solver's infeasibility certificate (friction-infeasible);
     rho* <= 1 (graspable); any other optimum (cannot grasp); else not converged.
+
+    `solve` runs phase 1 on every lane without an optimum and passes
+    certificates=False: phase 1 alone decides there, and a lane whose phase 1
+    did not converge is not_converged. An iterative solver can claim a false
+    certificate on an ill-conditioned LP (rho* ~ 1e3-1e5; HiGHS cannot_grasp),
+    and phase 1 either finds the feasible point or fails to converge too.
     """
     # numpy on host arrays (solve: exact float64 comparisons whatever JAX's
     # precision), jax.numpy under tracing.
@@ -120,8 +128,13 @@ def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_
         valid, friction_feasible, lp_status, rho, violation, violation_tol)) else np
     lp_status = xp.asarray(lp_status)
     optimal = lp_status == int(LPStatus.OPTIMAL)
-    no_optimum_infeasible = ~optimal & ((xp.asarray(violation) > violation_tol)
-                                        | (lp_status == int(LPStatus.PRIMAL_INFEASIBLE)))
+    # Phase 1's violation, where it was measured, outranks the certificate.
+    violation = xp.asarray(violation)
+    infeasible = violation > violation_tol  # False where NaN
+    if certificates:
+        infeasible = xp.where(xp.isnan(violation),
+                              lp_status == int(LPStatus.PRIMAL_INFEASIBLE), infeasible)
+    no_optimum_infeasible = ~optimal & infeasible
     rules = [
         (~xp.asarray(valid, bool), Status.INVALID_INPUT),
         (~xp.asarray(friction_feasible, bool), Status.FRICTION_INFEASIBLE),
@@ -316,7 +329,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     readout = (_read_batch if batched else _read_one)(problem, program, x)
     clock.step("readout", readout)
     status = np.asarray(grasp_status(valid, feasible, lp_status, np.asarray(readout.rho),
-                                     violation, VIOLATION_TOL * scale), dtype=np.int64)
+                                     violation, VIOLATION_TOL * scale, certificates=False),
+                        dtype=np.int64)
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
     readout = _hide_unsolved(readout, jnp.asarray(solved))
     clock.step("status", readout)

@@ -57,6 +57,39 @@ def test_statuses_and_batch(problem):
     np.testing.assert_allclose(both.t, [float(single.t), float(single.t) / 2], rtol=1e-9)
 
 
+def test_a_lift_that_rescues_an_unsupported_load_is_infeasible_at_zero(problem):
+    """A load with rho* = 1.2 is not supported (rho* is homogeneous in the REWS),
+    but a lift of t N against gravity (+y) supports it for t in an interval above
+    0: the case's REWS itself is not supported, so infeasible_at_zero, not the
+    interval's upper end."""
+    rews = 1.2 / float(solve(problem).rho) * np.asarray(problem.rews)
+    assert Status(int(solve(problem.replace(rews=jnp.asarray(rews))).status)) is (
+        Status.CANNOT_GRASP)
+    base, direction = capacity.force_directions(rews, (0.0, 1.0, 0.0))
+    result = capacity.solve_capacity(problem, base, direction)
+    assert CapacityStatus(int(result.status)) is CapacityStatus.INFEASIBLE_AT_ZERO
+    assert np.isnan(float(result.t))
+    # Without the base check the LP gives the interval's upper end, which is supported.
+    upper = capacity.solve_capacity(problem, base, direction, check_base=False)
+    t = float(upper.t)
+    assert CapacityStatus(int(upper.status)) is CapacityStatus.OPTIMAL and t > 0
+    assert float(solve(problem.replace(rews=jnp.asarray(base + t * direction))).rho) == (
+        pytest.approx(1.0, abs=1e-7))
+
+
+def test_no_robust_internal_force_is_friction_infeasible(problem):
+    """C1 on a 1.8 mm radius: P° = 3 mm gives theta_max > atan mu_s, mu_eq <= 0 (19),
+    so `solve` says friction_infeasible, and so does the capacity LP (not
+    invalid_input); a positive load would give t = 0.0, never -0.0."""
+    contacts = problem.contacts
+    small = problem.replace(contacts=contacts.replace(
+        curvature=contacts.curvature.at[0].set(1.0 / 0.0018)))
+    assert Status(int(solve(small).status)) is Status.FRICTION_INFEASIBLE
+    result = capacity.solve_capacity(small, *capacity.load_directions(small.rews))
+    assert CapacityStatus(int(result.status)) is CapacityStatus.FRICTION_INFEASIBLE
+    assert np.isnan(float(result.t))
+
+
 def test_capacity_command(capsys):
     import json
 

@@ -8,7 +8,7 @@ import pytest
 from jaxgrasp import lanes
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
 from jaxgrasp.program import build_program
-from jaxgrasp.solve import feasibility_lp, phase_one, solve
+from jaxgrasp.solve import feasibility_lp, grasp_status, phase_one, solve
 from jaxgrasp.types import LP, Status
 
 from conftest import random_grasp_batch
@@ -120,3 +120,40 @@ def test_step_seconds_times_each_step_and_changes_nothing(batch):
     assert all(v >= 0.0 for v in seconds.values())
     np.testing.assert_array_equal(timed.status, plain.status)
     np.testing.assert_array_equal(np.asarray(timed.rho), np.asarray(plain.rho))
+
+
+# (valid, mu_eq > 0, LP status, rho*, phase-1 violation) -> status with certificates
+# (rho_star_with_status, no phase 1), and without (solve: phase 1 alone decides).
+STATUS_RULES = [
+    (False, True, LPStatus.OPTIMAL, 0.5, 0.0, Status.INVALID_INPUT),
+    (True, False, LPStatus.SKIPPED, np.nan, np.nan, Status.FRICTION_INFEASIBLE),
+    (True, True, LPStatus.DUAL_INFEASIBLE, np.nan, np.nan, Status.INVALID_INPUT),
+    (True, True, LPStatus.OPTIMAL, 1.0, 0.0, Status.GRASPABLE),
+    (True, True, LPStatus.OPTIMAL, 1.0 + 1e-12, 0.0, Status.CANNOT_GRASP),
+    (True, True, LPStatus.NOT_CONVERGED, np.nan, 0.3, Status.FRICTION_INFEASIBLE),
+    (True, True, LPStatus.NOT_CONVERGED, np.nan, 1e-9, Status.NOT_CONVERGED),
+    (True, True, LPStatus.NOT_CONVERGED, np.nan, np.nan, Status.NOT_CONVERGED),
+    (True, True, LPStatus.PRIMAL_INFEASIBLE, np.nan, 0.3, Status.FRICTION_INFEASIBLE),
+    # Phase 1's feasible point outranks a certificate (an iterative solver's false
+    # one on an ill-conditioned LP: rho* ~ 1e3, HiGHS cannot_grasp).
+    (True, True, LPStatus.PRIMAL_INFEASIBLE, np.nan, 0.0, Status.NOT_CONVERGED),
+]
+# Where phase 1 measured nothing, the certificate stands only with certificates=True.
+UNMEASURED = (True, True, LPStatus.PRIMAL_INFEASIBLE, np.nan, np.nan)
+
+
+@pytest.mark.parametrize("traced", [False, True])
+@pytest.mark.parametrize("certificates", [True, False])
+def test_grasp_status_rules(traced, certificates):
+    unmeasured = Status.FRICTION_INFEASIBLE if certificates else Status.NOT_CONVERGED
+    rules = STATUS_RULES + [UNMEASURED + (unmeasured,)]
+    *inputs, expected = [np.array(c) for c in zip(*rules)]
+    inputs = [inputs[0].astype(bool), inputs[1].astype(bool),
+              np.array([int(s) for s in inputs[2]]), inputs[3].astype(float),
+              inputs[4].astype(float)]
+
+    def status(*a):
+        return grasp_status(*a, 1e-7, certificates=certificates)
+
+    got = jax.jit(status)(*inputs) if traced else status(*inputs)
+    assert [Status(int(s)) for s in np.asarray(got)] == list(expected)
