@@ -147,6 +147,17 @@ def sensitivity_record(sens, status) -> dict | None:
     return {name: (np.asarray(getattr(sens, name)) + 0.0).tolist() for name in derivative_fields()}
 
 
+def _usage_errors(command):
+    """Run a command, turning UsageError into 'error: ...' and exit status 2."""
+    def run(args):
+        try:
+            return command(args)
+        except UsageError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    return run
+
+
 def solve_all(problems, solver, sensitivities=False):
     """Solve a list of GraspProblems, batching those of one shape; records in
     input order, with a "sensitivity" entry each if `sensitivities` (from the
@@ -175,14 +186,11 @@ def solve_all(problems, solver, sensitivities=False):
     return records
 
 
+@_usage_errors
 def cmd_solve(args) -> int:
     from .case import CaseError, decode, parse_case
 
-    try:
-        solver = _solver(args.solver)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    solver = _solver(args.solver)
     try:
         cases = _cases(args.case)
     except InputError as e:
@@ -319,17 +327,6 @@ def _opt(args, dest: str) -> str:
     from .config import label
 
     return label(args, dest)
-
-
-def _usage_errors(command):
-    """Run a command, turning UsageError into 'error: ...' and exit status 2."""
-    def run(args):
-        try:
-            return command(args)
-        except UsageError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    return run
 
 
 @_usage_errors
@@ -758,7 +755,9 @@ def cmd_capacity(args) -> int:
             base, direction = capacity.cm_directions(rews, box)
         else:
             base, direction = capacity.force_directions(rews, force)
-        result = capacity.solve_capacity(problem, base, direction, solver=solver)
+        # Only an extra force can support t > 0 but not the case's REWS (capacity docstring).
+        result = capacity.solve_capacity(problem, base, direction, solver=solver,
+                                         check_base=kind == "force")
         status = capacity.CapacityStatus(int(result.status))
         t = None if np.isnan(result.t) else float(result.t)
         record = {"case": args.case, "line": line, "kind": kind, "status": status.label, "t": t,
