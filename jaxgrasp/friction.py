@@ -18,9 +18,14 @@ s = +-1 (2m rows). mu_m is a length [m].
 import jax.numpy as jnp
 
 
-def facet_directions(t1, t2, facets: int):
-    """Unit tangential directions d_k (m, 3) normal to the pyramid's facets."""
-    angles = (2.0 * jnp.arange(facets) + 1.0) * jnp.pi / facets
+def facet_directions(t1, t2, facets: int, count=None):
+    """Unit tangential directions d_k (m, 3) normal to the pyramid's facets.
+
+    count: the pyramid's number of facets where it is traced data (a grasp
+    family, `types.Switches.facets`); then `facets` rows are returned, and
+    those from `count` on are padding, which the LP switches off."""
+    count = facets if count is None else count
+    angles = (2.0 * jnp.arange(facets) + 1.0) * jnp.pi / count
     return jnp.cos(angles)[:, None] * t1 + jnp.sin(angles)[:, None] * t2
 
 
@@ -31,18 +36,19 @@ def edge_directions(normal, t1, t2, mu, facets: int):
     return normal + mu * tangential
 
 
-def fpc_cone_rows(normal, t1, t2, mu, facets: int):
-    """H-representation of the inscribed m-sided pyramid: (m, 3), a . f >= 0."""
-    d = facet_directions(t1, t2, facets)
-    return normal - d / (mu * jnp.cos(jnp.pi / facets))
+def fpc_cone_rows(normal, t1, t2, mu, facets: int, count=None):
+    """H-representation of the inscribed m-sided pyramid: (m, 3), a . f >= 0
+    (count: `facet_directions`)."""
+    d = facet_directions(t1, t2, facets, count)
+    return normal - d / (mu * jnp.cos(jnp.pi / (facets if count is None else count)))
 
 
-def soft_cone_rows(normal, t1, t2, mu, mu_m, facets: int):
+def soft_cone_rows(normal, t1, t2, mu, mu_m, facets: int, count=None):
     """Soft finger linear model: (2m, 4) rows [n - d_k/(mu cos(pi/m)), -s/mu_m].
 
-    Rows 0..m-1 have s = +1, rows m..2m-1 have s = -1.
+    Rows 0..m-1 have s = +1, rows m..2m-1 have s = -1 (count: `facet_directions`).
     """
-    force_rows = fpc_cone_rows(normal, t1, t2, mu, facets)
+    force_rows = fpc_cone_rows(normal, t1, t2, mu, facets, count)
     force_rows = jnp.concatenate([force_rows, force_rows], axis=0)
     signs = jnp.concatenate([jnp.ones(facets), -jnp.ones(facets)])
     return jnp.concatenate([force_rows, (-signs / mu_m)[:, None]], axis=1)

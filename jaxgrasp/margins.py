@@ -92,17 +92,45 @@ def jacobian_uncertainty(jacobian, jacobian_dq, joint_mask, chain, p_max_object,
     return full * joint_mask
 
 
+def conventional(problem: GraspProblem):
+    """Whether the problem asks for (6): its static formulation, or, in a grasp
+    family, its traced switch (a () bool array then)."""
+    if problem.switches is not None:
+        return problem.switches.conventional
+    return problem.formulation is Formulation.CONVENTIONAL
+
+
+def nmu_original(problem: GraspProblem):
+    """Whether n_mu of (18) uses mu_s (`NmuFriction.ORIGINAL`) or mu_eq; static,
+    or traced in a grasp family."""
+    if problem.switches is not None:
+        return problem.switches.nmu_original
+    return problem.nmu_friction is NmuFriction.ORIGINAL
+
+
 def compute_margins(problem: GraspProblem, G_pinv) -> Margins:
-    """All margin terms of (29) for one grasp (all zero for the conventional (6))."""
+    """All margin terms of (29) for one grasp (all zero for the conventional (6)).
+
+    In a grasp family the choice of (6) is traced (`types.Switches`): P° and
+    P^F are read as 0 and the margins that scale with them are set to exactly 0,
+    so that the rows of (29) become those of (6), whatever else is finite.
+    """
     contacts = problem.contacts
     soft = problem.model is ContactModel.SOFT
     p_obj, p_fin = problem.p_max_object, problem.p_max_finger
-    if problem.formulation is Formulation.CONVENTIONAL:  # (6): no margins
+    without = conventional(problem)  # (6): no margins
+    if without is True:
         p_obj, p_fin = jnp.zeros_like(p_obj), jnp.zeros_like(p_fin)
+    elif without is not False:
+        p_obj, p_fin = jnp.where(without, 0.0, p_obj), jnp.where(without, 0.0, p_fin)
     theta_max, n_max = normal_uncertainty(contacts.curvature, p_obj)
     mu_m = problem.mu_m if soft else jnp.zeros_like(problem.mu_s)
     mu_eq, mu_m_eq = friction.equivalent_friction(problem.mu_s, mu_m, theta_max)
-    mu_nmu = mu_eq if problem.nmu_friction is NmuFriction.EQUIVALENT else problem.mu_s
+    original = nmu_original(problem)
+    if original is True or original is False:
+        mu_nmu = problem.mu_s if original else mu_eq
+    else:
+        mu_nmu = jnp.where(original, problem.mu_s, mu_eq)
     mu_nmu = jnp.broadcast_to(mu_nmu, theta_max.shape)
     if soft:
         nmu_normal = 1.0 + mu_nmu
@@ -113,17 +141,22 @@ def compute_margins(problem: GraspProblem, G_pinv) -> Margins:
         nmu_normal = jnp.sqrt(1.0 + mu_nmu**2)
         nmu_moment = jnp.zeros_like(mu_nmu)
         mu_max = problem.mu_s
+    wrench_max = wrench_uncertainty(G_pinv, contacts.normal, p_obj, problem.model)
+    jacobian_max = jacobian_uncertainty(
+        contacts.jacobian, contacts.jacobian_dq, contacts.joint_mask,
+        contacts.chain, p_obj, p_fin)
+    if without is not True and without is not False:
+        wrench_max = jnp.where(without, 0.0, wrench_max)
+        jacobian_max = jnp.where(without, 0.0, jacobian_max)
     return Margins(
         theta_max=theta_max,
         n_max=n_max,
         mu_eq=mu_eq,
         mu_m_eq=mu_m_eq,
-        wrench_max=wrench_uncertainty(G_pinv, contacts.normal, p_obj, problem.model),
+        wrench_max=wrench_max,
         nmu_normal=nmu_normal,
         nmu_moment=nmu_moment,
-        jacobian_max=jacobian_uncertainty(
-            contacts.jacobian, contacts.jacobian_dq, contacts.joint_mask,
-            contacts.chain, p_obj, p_fin),
+        jacobian_max=jacobian_max,
         mu_max=mu_max,
     )
 

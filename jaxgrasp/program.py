@@ -42,12 +42,15 @@ class WrenchRows:
     """Rows alpha . w + beta . |phi| + rho_coef rho <= 0 (see module docstring).
 
     alpha (R, nc r), beta (R, nc) or None when no row has |phi| terms,
-    rho_coef (R,); the first num_plain rows have beta = 0.
+    rho_coef (R,); the first num_plain rows have beta = 0; active (R,) bool
+    or None (all): the rows a grasp family switches off (`types.Switches`),
+    which `collapsed_lp` makes 0 <= b_pad so that they never bind.
     """
 
     alpha: Array
     beta: Array | None
     rho_coef: Array
+    active: Array | None = None
     num_plain: int = static_field(default=0)
 
 
@@ -76,16 +79,26 @@ def tangents(contacts):
 
 
 def cone_rows(problem: GraspProblem, mu, mu_m):
-    """Per-contact linearised cone rows (nc, m or 2m, r) with a . w >= 0 inside."""
+    """Per-contact linearised cone rows (nc, m or 2m, r) with a . w >= 0 inside
+    (m = problem.facets; in a grasp family, rows k mod m >= `Switches.facets`
+    are padding: `facet_active`)."""
     contacts = problem.contacts
     t1, t2 = tangents(contacts)
     shape = contacts.curvature.shape
     mu = jnp.broadcast_to(mu, shape)
+    count = None if problem.switches is None else problem.switches.facets
     if problem.model is ContactModel.SOFT:
-        rows = functools.partial(friction.soft_cone_rows, facets=problem.facets)
+        rows = functools.partial(friction.soft_cone_rows, facets=problem.facets, count=count)
         return jax.vmap(rows)(contacts.normal, t1, t2, mu, jnp.broadcast_to(mu_m, shape))
-    rows = functools.partial(friction.fpc_cone_rows, facets=problem.facets)
+    rows = functools.partial(friction.fpc_cone_rows, facets=problem.facets, count=count)
     return jax.vmap(rows)(contacts.normal, t1, t2, mu)
+
+
+def facet_active(problem: GraspProblem, count):
+    """(m or 2m,) bool: the cone rows of one contact (`cone_rows`) that are the
+    grasp's own, for `count` facets of the problem's `facets` rows."""
+    copies = 2 if problem.model is ContactModel.SOFT else 1
+    return jnp.tile(jnp.arange(problem.facets) < count, copies)
 
 
 def normal_directions(problem: GraspProblem):
@@ -114,8 +127,12 @@ def uncertain_rows(problem: GraspProblem, margins) -> WrenchRows:
     nbar = normal_directions(problem)
     nmu_lin = nmu_linear(problem, margins)
     soft = problem.model is ContactModel.SOFT
+    switches = problem.switches
 
-    V = cone_rows(problem, margins.mu_eq, margins.mu_m_eq)  # (nc, f, r)
+    mu = margins.mu_eq
+    if switches is not None:  # (6) in the shape of (29): mu_s in the cones
+        mu = jnp.where(switches.conventional, problem.mu_s, mu)
+    V = cone_rows(problem, mu, margins.mu_m_eq)  # (nc, f, r)
     shift = margins.wrench_max[:, None] * jnp.einsum("cfr,cr->cf", V, nbar)  # (nc, f)
     friction_alpha = -grasp.block_diagonal(V) + shift[..., None] * nmu_lin
     friction_alpha = friction_alpha.reshape(-1, nc * nbar.shape[1])
@@ -138,7 +155,12 @@ def uncertain_rows(problem: GraspProblem, margins) -> WrenchRows:
     beta = None
     if soft:
         beta = jnp.concatenate([jnp.zeros((nc, nc)), friction_beta, torque_beta])
-    return WrenchRows(alpha=alpha, beta=beta, rho_coef=rho_coef, num_plain=nc)
+    active = None
+    if switches is not None:  # padding facets and joints: their rows never bind
+        joints = jnp.asarray(switches.joints, bool)
+        facets = jnp.tile(facet_active(problem, switches.facets), nc)
+        active = jnp.concatenate([jnp.ones(nc, bool), facets, joints, joints])
+    return WrenchRows(alpha=alpha, beta=beta, rho_coef=rho_coef, active=active, num_plain=nc)
 
 
 def conventional_rows(problem: GraspProblem) -> WrenchRows:
@@ -170,7 +192,9 @@ def sign_patterns(num_contacts: int):
 def enumerate_signs(problem: GraspProblem, rows: WrenchRows) -> WrenchRows:
     """Exact linear form of the |phi| terms: one copy of each row per sign pattern.
 
-    The leading `num_plain` rows have beta = 0 and are kept once.
+    The leading `num_plain` rows have beta = 0 and are kept once. In a grasp
+    family, a grasp that asks for (6) (beta = 0 on every row) keeps only the
+    first copy active: the others are the same rows again.
     """
     if rows.beta is None:
         return rows
@@ -180,16 +204,28 @@ def enumerate_signs(problem: GraspProblem, rows: WrenchRows) -> WrenchRows:
     extra = jnp.einsum("rc,sc->src", rows.beta[k:], signs)  # (S, R - k, nc)
     copies = jnp.broadcast_to(rows.alpha[k:], (signs.shape[0],) + rows.alpha[k:].shape)
     copies = copies.at[:, :, phi].add(extra).reshape(-1, rows.alpha.shape[1])
+    active = None
+    if rows.active is not None:
+        first = jnp.arange(signs.shape[0]) == 0
+        keep = first | ~jnp.asarray(problem.switches.conventional, bool)  # (S,)
+        copies_active = (keep[:, None] & rows.active[None, k:]).reshape(-1)
+        active = jnp.concatenate([rows.active[:k], copies_active])
     return WrenchRows(
         alpha=jnp.concatenate([rows.alpha[:k], copies]),
         beta=None,
         rho_coef=jnp.concatenate([rows.rho_coef[:k], jnp.tile(rows.rho_coef[k:], signs.shape[0])]),
+        active=active,
     )
 
 
 def program_rows(problem: GraspProblem, margins) -> WrenchRows:
-    """The wrench rows of the LP the problem asks for ((29) or (6))."""
-    if problem.formulation is Formulation.CONVENTIONAL:
+    """The wrench rows of the LP the problem asks for ((29) or (6)).
+
+    A grasp-family member (`types.Switches`) always gets the rows of (29):
+    with its switch on (6), `margins.compute_margins` zeroes the margins and
+    `uncertain_rows` puts mu_s in the cones, which makes them the rows of (6).
+    """
+    if problem.switches is None and problem.formulation is Formulation.CONVENTIONAL:
         return conventional_rows(problem)
     return uncertain_rows(problem, margins)
 
@@ -205,9 +241,18 @@ def objective(num_gamma: int, num_extra: int = 0):
 
 
 def collapsed_lp(rows: WrenchRows, E, external) -> LP:
-    """Substitute (7) and collapse over REWS vertices: b = min_l -alpha . w_ext,l."""
+    """Substitute (7) and collapse over REWS vertices: b = min_l -alpha . w_ext,l.
+
+    Rows switched off (`WrenchRows.active`) become 0 <= b_pad with b_pad the
+    largest |b| of the active rows (1 if that is 0): they never bind, and
+    max |b|, which scales the solvers' and phase 1's tolerances, is unchanged.
+    """
     A = jnp.concatenate([rows.alpha @ E, rows.rho_coef[:, None]], axis=1)
     b = -jnp.max(rows.alpha @ external.T, axis=1)
+    if rows.active is not None:
+        largest = jnp.max(jnp.where(rows.active, jnp.abs(b), 0.0))
+        A = jnp.where(rows.active[:, None], A, 0.0)
+        b = jnp.where(rows.active, b, jnp.where(largest > 0, largest, 1.0))
     return LP(c=objective(E.shape[1]), A=A, b=b)
 
 

@@ -20,6 +20,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from . import programs
 from .lp import IPM
 from .lp.value import optimal_value_and_status
 from .program import build_program
@@ -123,8 +124,9 @@ def sensitivity_at(problem: GraspProblem, x, y, status) -> Sensitivity:
                        **{name: g * hide for name, g in grads.items()})
 
 
-# A batch (a leading axis on every argument) in one compilation per shape.
-sensitivity_at_batch = jax.jit(jax.vmap(sensitivity_at))
+# A batch (a leading axis on every argument) in one compilation per shape,
+# kept on disk while the program cache is on (programs.py).
+sensitivity_at_batch = programs.cached("sensitivity_at_batch")(jax.vmap(sensitivity_at))
 
 
 def derivative_fields() -> tuple[str, ...]:

@@ -17,12 +17,14 @@ import numpy as np
 
 from . import lanes as lane_lib
 from . import margins as margins_lib
+from . import programs
 from .lp import HiGHS, LPSolution, LPStatus
 from .program import GraspProgram, build_program
 from .types import LP, Array, GraspProblem, Status, pytree_dataclass
 
-_build_one = jax.jit(build_program)
-_build_batch = jax.jit(jax.vmap(build_program))
+# Traced once per shape and kept on disk while the program cache is on (programs.py).
+_build_one = programs.cached("build_program")(build_program)
+_build_batch = programs.cached("build_program_batch")(jax.vmap(build_program))
 
 
 @pytree_dataclass
@@ -66,8 +68,8 @@ def _read_finite(problem: GraspProblem, program: GraspProgram, x) -> Readout:
     return read_solution(problem, program, jnp.nan_to_num(x))
 
 
-_read_one = jax.jit(_read_finite)
-_read_batch = jax.jit(jax.vmap(_read_finite))
+_read_one = programs.cached("read_solution")(_read_finite)
+_read_batch = programs.cached("read_solution_batch")(jax.vmap(_read_finite))
 
 
 # A phase-1 violation above VIOLATION_TOL * (1 + max|b|) means friction-infeasible.
@@ -88,12 +90,15 @@ def feasibility_lp(lp: LP) -> LP:
     so that a solver runs it with the programs it compiled for the grasp LPs
     (a bound t >= 0 would be another program). Every grasp LP (29) / (6) has
     torque rows (two per joint); without one, t would be unbounded below.
+    Empty rows (0 <= b_pad, the padding of a grasp family) stay as they are.
     """
-    rows = lp.A[..., :, -1] == 0
-    first_torque = ~rows & (jnp.cumsum(~rows, axis=-1) == 1)
+    empty = jnp.all(lp.A == 0, axis=-1)
+    rows = (lp.A[..., :, -1] == 0) & ~empty
+    torque = ~rows & ~empty
+    first_torque = torque & (jnp.cumsum(torque, axis=-1) == 1)
     A = jnp.where(rows[..., None], lp.A, 0.0)
     A = A.at[..., :, -1].set(jnp.where(rows | first_torque, -1.0, 0.0))
-    b = jnp.where(rows, lp.b, 0.0)
+    b = jnp.where(rows | empty, lp.b, 0.0)
     c = jnp.zeros_like(lp.c).at[..., -1].set(1.0)
     return LP(c=c, A=A, b=b)
 
@@ -289,7 +294,7 @@ class _StepClock:
 
 
 def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None" = None,
-          *, step_seconds: dict | None = None) -> GraspSolution:
+          *, lanes=None, step_seconds: dict | None = None) -> GraspSolution:
     """Solve LP (29) (or (6), by problem.formulation) for one grasp or a batch.
 
     problem: a GraspProblem; a batch has a leading axis on every leaf.
@@ -298,6 +303,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
       the last posture-search step): its primal-dual point starts the solver.
     Where the LP is not solved, phase 1 (`feasibility_lp`) measures how far the
     grasp is from friction-feasible; a positive violation is friction_infeasible.
+    lanes: (B,) bool, the lanes of a batch to solve (default all); the others
+      (padding, `family.solve_many`) are not solved and come back not_converged.
     step_seconds: a dict to receive the seconds of each step ("program",
       "solve", "phase 1", "readout", "status"), for benchmarks: every step
       then waits for the device, which costs the overlap of host and device.
@@ -311,6 +318,8 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     valid = np.asarray(program.valid)
     feasible = np.asarray(program.friction_feasible)
     mask = valid & feasible
+    if lanes is not None:
+        mask = mask & np.asarray(lanes, bool).reshape(mask.shape)
     start = {}
     if warm_start is not None:
         start = {"x0": np.nan_to_num(np.asarray(warm_start.lp.x)),

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import pickle
 from typing import Any
 
 import jax
+import jax.export  # noqa: F401 (register_pytree_node_serialization)
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,6 +33,10 @@ def pytree_dataclass(cls):
     meta = [f.name for f in fields if f.metadata.get("static")]
     data = [f.name for f in fields if not f.metadata.get("static")]
     jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
+    # Exported programs (`programs.py`) store their argument and result trees.
+    jax.export.register_pytree_node_serialization(
+        cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}",
+        serialize_auxdata=pickle.dumps, deserialize_auxdata=pickle.loads)
     cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
     return cls
 
@@ -161,13 +167,39 @@ def chain_indices(support, length: int | None = None) -> np.ndarray:
 
 
 @pytree_dataclass
+class Switches:
+    """Traced replacements of a grasp's static choices, and the masks of its padding.
+
+    A problem that carries Switches is built as one member of a grasp family
+    (`family.py`): its static `formulation` is UNCERTAIN and its static
+    `nmu_friction` is ignored, and these arrays choose per grasp instead, so
+    that one compiled program serves every grasp of the family.
+
+    conventional () bool: LP (6) (no margins: P°max and P^F_max read as 0 and
+      mu_s in the cones) in place of (29); the rows that (29) has and (6) has
+      not (the soft finger's further sign copies) never bind.
+    nmu_original () bool: mu_s inside n_mu of (18) (`NmuFriction.ORIGINAL`),
+      else mu_eq of (19).
+    joints (nq,) bool: False on padding joints, whose torque rows never bind.
+    facets () int: the grasp's number of cone facets, at most the static
+      `GraspProblem.facets` (the family's); the cone rows beyond it never bind.
+    """
+
+    conventional: Array
+    nmu_original: Array
+    joints: Array
+    facets: Array
+
+
+@pytree_dataclass
 class GraspProblem:
     """Everything LP (29) / (6) needs for one grasp (or a batch, leading axis).
 
     rews (nv, 6): REWS vertices w_vl = [f; m] (3); tau_max (nq,) [N m];
     stiffness (nq,) joint stiffness K of (1) [N m/rad] or None;
     mu_s, mu_m (mu_m a length [m], soft only); p_max_object (P°max) and
-    p_max_finger (P^F_max) [m] of (2).
+    p_max_finger (P^F_max) [m] of (2); switches: None, or the traced choices
+    and padding masks of a grasp family (`Switches`).
     """
 
     contacts: Contacts
@@ -178,6 +210,7 @@ class GraspProblem:
     p_max_object: Array
     p_max_finger: Array
     stiffness: Array | None = None
+    switches: Switches | None = None
     model: ContactModel = static_field(default=ContactModel.FPC)
     facets: int = static_field(default=8)
     formulation: Formulation = static_field(default=Formulation.UNCERTAIN)

@@ -45,6 +45,8 @@ def _new_highs():
 
 
 def _model(c, A, b, lower, upper):
+    """The HighsLp of min c.x, A x <= b, lower <= x <= upper (rows of A that
+    are all zero must have been dropped: `HiGHS.solve`)."""
     m, n = A.shape
     lp = highspy.HighsLp()
     lp.num_col_, lp.num_row_ = n, m
@@ -93,8 +95,11 @@ class HiGHS:
         h = _new_highs()
         h.setOptionValue("solver", self.solver)
         for i in np.flatnonzero(mask):
+            # Empty rows (0 <= b, a grasp family's padding) are not passed: HiGHS
+            # then solves the grasp's own LP, and their multipliers are 0.
+            rows = np.any(A[i] != 0, axis=1) | (b[i] < 0)
             h.clearModel()
-            h.passModel(_model(c[i], A[i], b[i], lower[i], upper[i]))
+            h.passModel(_model(c[i], A[i][rows], b[i][rows], lower[i], upper[i]))
             h.run()
             code = _STATUS.get(h.getModelStatus(), LPStatus.NOT_CONVERGED)
             status[i] = code
@@ -102,7 +107,8 @@ class HiGHS:
             if code == LPStatus.OPTIMAL:
                 solution = h.getSolution()
                 x[i] = solution.col_value
-                y[i] = -np.asarray(solution.row_dual)  # HiGHS: <= 0 on active upper bounds
+                y[i] = 0.0
+                y[i, rows] = -np.asarray(solution.row_dual)  # HiGHS: <= 0 on active upper bounds
                 objective[i] = c[i] @ x[i]
         out = LPSolution(x=x, y=y, objective=objective, status=status, iterations=iterations)
         if single:
