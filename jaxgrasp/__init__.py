@@ -9,7 +9,9 @@ from . import xla_flags as _xla_flags
 
 _xla_flags.apply()  # before JAX starts a backend: see xla_flags.py
 
+from .family import solve_many  # noqa: E402
 from .lp import IPM, PDHG, HiGHS, LPSolution, LPStatus  # noqa: E402
+from .programs import enable_cache  # noqa: E402
 from .solve import GraspSolution, solve  # noqa: E402
 from .types import (LP, ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,  # noqa: E402
                     Status)
@@ -18,5 +20,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "LP", "ContactModel", "Contacts", "Formulation", "GraspProblem", "GraspSolution",
-    "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Status", "solve",
+    "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Status", "enable_cache",
+    "solve", "solve_many",
 ]

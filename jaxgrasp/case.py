@@ -11,7 +11,6 @@ import json
 import math
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from . import frames, grasp, rews
@@ -152,7 +151,7 @@ def _parse_contact(obj, index, model, nq_expected):
     position = _array(obj["position"], f"{path}.position", (3,))
     normal = _unit(obj["normal"], f"{path}.normal", " pointing into the object")
     if obj.get("tangent") is None:
-        tangent = np.asarray(frames.default_tangent(jnp.asarray(normal)))
+        tangent = frames.default_tangent(normal, xp=np)
     else:
         tangent = _unit(obj["tangent"], f"{path}.tangent", "")
         if abs(float(tangent @ normal)) > UNIT_TOL:
@@ -251,19 +250,19 @@ def parse_case(obj: Any) -> GraspProblem:
                             f"below 2 * contacts[{i}].radius = {2.0 / k:g} m (9)")
     _check_grasp_rank(position, normal, model)
     joint_mask = joint_mask_from_jacobians(jacobian, jacobian_dq, finger)
+    # Host (numpy) arrays: a file of cases is stacked into batches and put on
+    # the device a batch at a time (family.stack), not an array at a time.
     contacts = Contacts(
-        position=jnp.asarray(position), normal=jnp.asarray(normal),
-        tangent=jnp.asarray(tangent), curvature=jnp.asarray(curvature),
-        jacobian=jnp.asarray(jacobian), jacobian_dq=jnp.asarray(jacobian_dq),
-        joint_mask=jnp.asarray(joint_mask),
-        finger=jnp.asarray(finger), chain=jnp.asarray(case_chain(joint_mask, jacobian_dq)))
+        position=position, normal=normal, tangent=tangent, curvature=np.asarray(curvature),
+        jacobian=jacobian, jacobian_dq=jacobian_dq, joint_mask=joint_mask,
+        finger=np.asarray(finger, np.int32), chain=case_chain(joint_mask, jacobian_dq))
     return GraspProblem(
-        contacts=contacts, rews=jnp.asarray(vertices), tau_max=jnp.asarray(tau_max),
-        mu_s=jnp.asarray(mu_s), mu_m=jnp.asarray(mu_m),
-        p_max_object=jnp.asarray(p_max["p_max_object"]),
-        p_max_finger=jnp.asarray(p_max["p_max_finger"]),
-        stiffness=None if stiffness is None else jnp.asarray(stiffness),
-        model=model, facets=facets, formulation=formulation, nmu_friction=nmu)
+        contacts=contacts, rews=np.asarray(vertices, float), tau_max=tau_max,
+        mu_s=np.asarray(mu_s), mu_m=np.asarray(mu_m),
+        p_max_object=np.asarray(p_max["p_max_object"]),
+        p_max_finger=np.asarray(p_max["p_max_finger"]),
+        stiffness=stiffness, model=model, facets=facets, formulation=formulation,
+        nmu_friction=nmu)
 
 
 def _check_grasp_rank(position, normal, model):
@@ -271,7 +270,7 @@ def _check_grasp_rank(position, normal, model):
     if nc * model.wrench_dim <= 6:
         raise CaseError("contacts", f"{nc} {model.value} contacts have no internal forces "
                         f"({nc} x {model.wrench_dim} wrench components <= 6); add contacts")
-    G = np.asarray(grasp.grasp_matrix(jnp.asarray(position), jnp.asarray(normal), model))
+    G = grasp.grasp_matrix_numpy(position, normal, model)
     s = np.linalg.svd(G, compute_uv=False)
     if s[-1] <= grasp.RANK_RTOL * s[0]:
         rank = int(np.sum(s > grasp.RANK_RTOL * s[0]))

@@ -24,6 +24,9 @@ gives their options, --chunk-size the work per chunk, --quiet silences the
 progress bar, and rerunning the command after an interruption resumes it
 (--restart discards the previous run instead).
 
+Compiled programs are kept in ${XDG_CACHE_HOME:-~/.cache}/jaxgrasp between
+runs; JAXGRASP_CACHE=DIR moves the cache, JAXGRASP_CACHE=off disables it.
+
 Exit status: 0 when every case was read and solved (whatever its grasp status),
 1 when some case had bad input (each gets its own error line or record),
 2 for a bad command line (including a hand, object, finger or posture it names
@@ -125,13 +128,6 @@ def format_sensitivity(sens: dict | None) -> list[str]:
     return lines
 
 
-def shape_key(problem):
-    """Grasps with equal keys have equal LP shapes and can be solved as one batch."""
-    c = problem.contacts
-    return (problem.model, problem.formulation, problem.facets, problem.nmu_friction,
-            c.num_contacts, c.num_joints, problem.rews.shape[0], problem.stiffness is None)
-
-
 def sensitivity_record(sens, status) -> dict | None:
     """JSON-ready d rho*/d(data) of one grasp (`sensitivity.Sensitivity`), or
     None where `solve`'s status has no rho*."""
@@ -158,31 +154,31 @@ def _usage_errors(command):
     return run
 
 
-def solve_all(problems, solver, sensitivities=False):
-    """Solve a list of GraspProblems, batching those of one shape; records in
-    input order, with a "sensitivity" entry each if `sensitivities` (from the
-    solve's own x*, y*: `sensitivity.sensitivity_at`, no second LP solve)."""
-    import jax
-    import jax.numpy as jnp
+def solve_records(problems, solver, sensitivities=False):
+    """Solve a list of GraspProblems of any shapes, a grasp-family chunk at a
+    time (`family.solve_many`: one compiled program per family); yields
+    (indices, records) per chunk as soon as it is solved, each record with a
+    "sensitivity" entry if `sensitivities` (from the solve's own x*, y*:
+    `sensitivity.sensitivity_at`, no second LP solve)."""
+    from .family import solve_many
 
-    from .sensitivity import sensitivity_at_batch
-    from .solve import solve
-
-    records = [None] * len(problems)
-    groups = {}
-    for i, problem in enumerate(problems):
-        groups.setdefault(shape_key(problem), []).append(i)
-    for members in groups.values():
-        batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[problems[i] for i in members])
-        solution = solve(batch, solver=solver)
-        if sensitivities:
-            sens = sensitivity_at_batch(batch, solution.lp.x, solution.lp.y,
-                                       jnp.asarray(solution.status))
-        for k, i in enumerate(members):
-            records[i] = solution[k].to_dict()
+    for indices, solutions in solve_many(problems, solver, sensitivities=sensitivities):
+        records = []
+        for item in solutions:
+            solution, sens = item if sensitivities else (item, None)
+            record = solution.to_dict()
             if sensitivities:
-                records[i]["sensitivity"] = sensitivity_record(
-                    jax.tree_util.tree_map(lambda a: a[k], sens), solution.statuses[k])
+                record["sensitivity"] = sensitivity_record(sens, solution.statuses[0])
+            records.append(record)
+        yield indices, records
+
+
+def solve_all(problems, solver, sensitivities=False) -> list:
+    """`solve_records`' records in input order."""
+    records = [None] * len(problems)
+    for indices, chunk in solve_records(problems, solver, sensitivities):
+        for i, record in zip(indices, chunk):
+            records[i] = record
     return records
 
 
@@ -203,19 +199,32 @@ def cmd_solve(args) -> int:
         except CaseError as e:
             entries.append((label, line, f"{label}: {e}"))
     valid = [i for i, e in enumerate(entries) if not isinstance(e[2], str)]
-    records = dict(zip(valid, solve_all([entries[i][2] for i in valid], solver,
-                                        sensitivities=args.sensitivity)))
-    for i, (label, line, item) in enumerate(entries):
-        if isinstance(item, str):
-            if args.json:
-                print(json.dumps(_invalid_record(args.case, line, item)))
+    records, printed = {}, 0
+
+    def flush():
+        # Input order: each record is printed once every line before it is.
+        nonlocal printed
+        while printed < len(entries) and (isinstance(entries[printed][2], str)
+                                          or printed in records):
+            label, line, item = entries[printed]
+            if isinstance(item, str):
+                if args.json:
+                    print(json.dumps(_invalid_record(args.case, line, item)))
+                else:
+                    print(f"error: {item}", file=sys.stderr)
+            elif args.json:
+                print(json.dumps({"case": args.case, "line": line, **records.pop(printed)}))
             else:
-                print(f"error: {item}", file=sys.stderr)
-        elif args.json:
-            print(json.dumps({"case": args.case, "line": line, **records[i]}))
-        else:
-            print(format_solution(label, records[i]))
-            print()
+                print(format_solution(label, records.pop(printed)))
+                print()
+            printed += 1
+        sys.stdout.flush()
+
+    flush()
+    for indices, chunk in solve_records([entries[i][2] for i in valid], solver,
+                                        sensitivities=args.sensitivity):
+        records.update((valid[i], record) for i, record in zip(indices, chunk))
+        flush()
     return 1 if len(valid) < len(entries) else 0
 
 
@@ -934,6 +943,9 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
     _enable_x64()
+    from .programs import enable_cache
+
+    enable_cache()  # $JAXGRASP_CACHE, else ~/.cache/jaxgrasp (programs.py)
     return args.func(args)
 
 

@@ -6,19 +6,21 @@ along gravity, which is what the paper's conventional C3 force shows).
 """
 
 import jax.numpy as jnp
+import numpy as np
 
-UP = jnp.array([0.0, 1.0, 0.0])
-UP_FALLBACK = jnp.array([1.0, 0.0, 0.0])
+UP = np.array([0.0, 1.0, 0.0])
+UP_FALLBACK = np.array([1.0, 0.0, 0.0])
 # |n x up| below this counts as "n near +-y" (about 0.06 degrees).
 PARALLEL_TOL = 1e-3
 
 
-def default_tangent(normal):
-    """t1 = normalize(n x up), up = +y, or +x when n is near +-y. n: (3,)."""
-    cross_up = jnp.cross(normal, UP)
-    near_up = jnp.linalg.norm(cross_up) < PARALLEL_TOL
-    cross = jnp.where(near_up, jnp.cross(normal, UP_FALLBACK), cross_up)
-    return cross / jnp.linalg.norm(cross)
+def default_tangent(normal, xp=jnp):
+    """t1 = normalize(n x up), up = +y, or +x when n is near +-y. n: (3,).
+    xp: jax.numpy, or numpy for host data (case files)."""
+    cross_up = xp.cross(normal, UP)
+    near_up = xp.linalg.norm(cross_up) < PARALLEL_TOL
+    cross = xp.where(near_up, xp.cross(normal, UP_FALLBACK), cross_up)
+    return cross / xp.linalg.norm(cross)
 
 
 def second_tangent(normal, tangent):

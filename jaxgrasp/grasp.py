@@ -36,6 +36,20 @@ def contact_grasp_block(position, normal, model: ContactModel):
     return jnp.concatenate([top, bottom], axis=0)
 
 
+def grasp_matrix_numpy(position, normal, model: ContactModel) -> np.ndarray:
+    """`grasp_matrix` on the host (numpy), for checks of input data."""
+    position, normal = np.asarray(position, float), np.asarray(normal, float)
+    nc, r = position.shape[0], model.wrench_dim
+    G = np.zeros((6, nc, r))
+    G[:3, :, :3] = np.eye(3)[:, None, :]
+    x, y, z = position.T
+    zero = np.zeros_like(x)
+    G[3:, :, :3] = np.transpose([[zero, -z, y], [z, zero, -x], [-y, x, zero]], (0, 2, 1))
+    if r == 4:
+        G[3:, :, 3] = normal.T
+    return G.reshape(6, -1)
+
+
 def grasp_matrix(position, normal, model: ContactModel):
     """G = row[G_ij] (6, nc r) from positions (nc, 3) and normals (nc, 3)."""
     block = functools.partial(contact_grasp_block, model=model)
