@@ -14,7 +14,10 @@ _CACHE = os.environ.get("JAXGRASP_TEST_JAX_CACHE",
                         str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
 if _CACHE:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    # jaxgrasp's program cache (traced programs, programs.py) beside it.
+    from jaxgrasp import programs  # noqa: E402
+
+    programs.enable_cache(Path(_CACHE).parent / "jaxgrasp")
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

@@ -24,6 +24,14 @@ def test_grasp_matrix_maps_wrenches_to_net_wrench(model, make_problem):
     np.testing.assert_allclose(G @ w.reshape(-1), np.concatenate([force, moment]), atol=1e-14)
 
 
+@pytest.mark.parametrize("model", ["fpc", "soft"])
+def test_grasp_matrix_numpy_is_the_jax_one(model, make_problem):
+    c = make_problem(3, model=model, num_contacts=5).contacts
+    model = ContactModel(model)
+    np.testing.assert_array_equal(grasp.grasp_matrix_numpy(c.position, c.normal, model),
+                                  np.asarray(grasp.grasp_matrix(c.position, c.normal, model)))
+
+
 @pytest.mark.parametrize("model,nc", [("fpc", 3), ("fpc", 4), ("soft", 3), ("soft", 5)])
 def test_null_space_and_pseudo_inverse(model, nc, make_problem):
     problem = make_problem(2, model=model, num_contacts=nc)
