@@ -20,12 +20,14 @@ demo: $(STAMP)
 
 # The main suite runs on every core (pytest-xdist, one worker per core, a test
 # module per worker at a time). The 500-LP solver-accuracy tests compile many
-# programs; each runs in a process of its own (see tests/conftest.py).
+# programs; each runs in a process of its own (see tests/conftest.py), two at
+# a time (compilation keeps one core busy each); make fails if any fails.
+ACCURACY := $(PY) -m pytest tests/test_solver_accuracy.py
 test: $(STAMP)
 	$(PY) -m pytest -n auto --dist loadfile --durations=15 --ignore=tests/test_solver_accuracy.py
-	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float64
-	$(PY) -m pytest tests/test_solver_accuracy.py -k pdhg_float32
-	$(PY) -m pytest tests/test_solver_accuracy.py -k "ipm or phase_one"
+	$(ACCURACY) -k pdhg_float64 & first=$$!; $(ACCURACY) -k pdhg_float32; second=$$?; \
+		wait $$first && test $$second -eq 0
+	$(ACCURACY) -k "ipm or phase_one"
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -20,6 +20,9 @@ all chunks (the fastest of the later passes). Every floor's statuses and rho*
 are compared with the first floor's (they must be equal: the floor only pads
 sub-batches). Writes experiments/results/bench_compaction_<platform><tag>.json
 and prints a table.
+
+Its processes run without the program cache (`jaxgrasp.enable_cache`): what
+it measures is compilation.
 """
 
 import argparse

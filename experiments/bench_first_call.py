@@ -23,6 +23,9 @@ by side, the trees alternating, --repeats times) and runs:
 Reported per call: seconds, backend compilations (jax.monitoring) and their
 seconds, and the results (rho* and statuses must agree between trees). Writes
 experiments/results/bench_first_call_<platform><tag>.json and prints a table.
+
+Its processes run without the program cache (`jaxgrasp.enable_cache`): what
+it measures is compilation.
 """
 
 import argparse

@@ -111,6 +111,9 @@ class _Result:
 
 
 def main():
+    from jaxgrasp.programs import enable_cache
+
+    enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096])
     parser.add_argument("--models", nargs="+", default=["fpc", "soft"])

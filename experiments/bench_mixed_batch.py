@@ -22,7 +22,10 @@ with a CM box, 6-20 joints), each run a new process:
 
 Wall and CPU seconds (user + system of the child process, `os.wait4`), and
 the programs the cold run stored (exported traced programs and compiled
-executables). Writes experiments/results/bench_mixed_batch_<platform><tag>.json
+executables). Then, in this process once warm, the single-LP HiGHS path:
+per Table II case (`configs/cases/table2_all.jsonl`), the median seconds of
+`jaxgrasp.solve(problem)` and of its steps (`step_seconds`: building the LP,
+HiGHS's solve, the readout) over --repeats calls. Writes experiments/results/bench_mixed_batch_<platform><tag>.json
 and prints a table.
 """
 
@@ -84,6 +87,7 @@ def main():
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--solvers", nargs="+", default=["highs", "ipm", "pdhg", "auto"])
     parser.add_argument("--skip-demo", action="store_true")
+    parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--tag", default="")
     args = parser.parse_args()
     python = sys.executable
@@ -134,6 +138,7 @@ def main():
     base = rows[0]["cpu_s"]
     for row in rows:
         row["cpu_vs_plain"] = row["cpu_s"] / base
+    single = single_lp_steps(args.repeats)
     import jax
 
     path = ROOT / "experiments" / "results" / f"bench_mixed_batch_{jax.default_backend()}{args.tag}.json"
@@ -142,7 +147,7 @@ def main():
         "machine": {"cpu": platform.processor() or platform.machine(),
                     "cores": os.cpu_count(), "python": platform.python_version()},
         "date": time.strftime("%Y-%m-%d"), "cases": args.count, "seed": args.seed,
-        "rows": rows}, indent=1))
+        "rows": rows, "single_lp": single}, indent=1))
     print(f"{'run':46s} {'wall s':>8s} {'CPU s':>8s} {'CPU/plain':>9s} {'exit':>4s} "
           f"{'status = ref':>12s} {'max drho':>9s} {'stored':>14s}")
     for row in rows:
@@ -152,7 +157,41 @@ def main():
         diff = f"{row['max_rho_diff']:.1e}" if row.get("max_rho_diff") is not None else ""
         print(f"{row['run']:46s} {row['wall_s']:8.1f} {row['cpu_s']:8.1f} "
               f"{row['cpu_vs_plain']:9.2f} {row['exit']:4d} {same:>12s} {diff:>9s} {stored:>14s}")
+    print(f"\nsingle LP, HiGHS, warm (median of {args.repeats}) [ms]:")
+    print(f"{'case':28s} {'solve()':>9s} {'build LP':>9s} {'HiGHS':>9s} {'readout':>9s}")
+    for row in single:
+        print(f"{row['case']:28s} {1e3 * row['solve_s']:9.3f} {1e3 * row['program_s']:9.3f} "
+              f"{1e3 * row['highs_s']:9.3f} {1e3 * row['readout_s']:9.3f}")
     print(f"wrote {path.relative_to(ROOT)}")
+
+
+def single_lp_steps(repeats: int) -> list[dict]:
+    """Median seconds of `solve` of one Table II case and of its steps, warm."""
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    import jaxgrasp
+    from jaxgrasp.case import decode, parse_case
+
+    jaxgrasp.enable_cache()
+    out = []
+    for line in (ROOT / "configs" / "cases" / "table2_all.jsonl").read_text().splitlines():
+        case = decode(line)
+        problem = parse_case(case)
+        jaxgrasp.solve(problem)  # compile (or load)
+        totals, steps = [], []
+        for _ in range(repeats):
+            seconds = {}
+            start = time.perf_counter()
+            jaxgrasp.solve(problem, step_seconds=seconds)
+            totals.append(time.perf_counter() - start)
+            steps.append(seconds)
+        out.append({"case": case["name"], "solve_s": float(np.median(totals)),
+                    **{f"{name}_s": float(np.median([s.get(step, 0.0) for s in steps]))
+                       for name, step in (("program", "program"), ("highs", "solve"),
+                                          ("readout", "readout"))}})
+    return out
 
 
 if __name__ == "__main__":

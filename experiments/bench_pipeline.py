@@ -502,6 +502,9 @@ def format_row(row) -> str:
 
 
 def main():
+    from jaxgrasp.programs import enable_cache
+
+    enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
     parser.add_argument("--cases", nargs="+", default=["fpc3", "fpc4", "soft3"], choices=CASES)

@@ -32,6 +32,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main(argv=None):
+    from jaxgrasp.programs import enable_cache
+
+    enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=4096)
     parser.add_argument("--solver", default="highs")

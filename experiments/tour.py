@@ -19,6 +19,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgrasp  # noqa: E402
+
+jaxgrasp.enable_cache()  # the program cache (README)
 from jaxgrasp import contacts, fig6, hand, objects  # noqa: E402
 from jaxgrasp.sensitivity import rho_star  # noqa: E402
 

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import devices
+from . import devices, programs
 
 
 def bucket(n: int, multiple: int = 1) -> int:
@@ -65,7 +65,7 @@ def next_size(running: int, size: int, multiple: int = 1) -> int:
     return size
 
 
-@jax.jit
+@programs.cached("lanes_take")
 def take(tree, idx):
     """Rows idx of every leaf of a batched pytree (on the device)."""
     return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=0), tree)
@@ -81,7 +81,7 @@ def put(full, part, picked):
     return _put(full, part, jnp.asarray(idx))
 
 
-@jax.jit
+@programs.cached("lanes_put")
 def _put(full, part, idx):
     return jax.tree_util.tree_map(
         lambda f, p: f.at[idx].set(p.astype(f.dtype), mode="drop"), full, part)

@@ -105,7 +105,7 @@ def feasibility_lp(lp: LP) -> LP:
 
 # One compilation per sub-batch shape (op by op, each of its ~15 operations
 # would be one).
-_feasibility_lp = jax.jit(feasibility_lp)
+_feasibility_lp = programs.cached("feasibility_lp")(feasibility_lp)
 
 
 def grasp_status(valid, friction_feasible, lp_status, rho, violation, violation_tol,
@@ -190,13 +190,13 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     return out
 
 
-@jax.jit
+@programs.cached("row_scale")
 def _row_scale(b):
     """max |b| per LP: the scale of the phase-1 violation tolerance."""
     return jnp.max(jnp.abs(b), axis=-1)
 
 
-@jax.jit
+@programs.cached("hide_unsolved")
 def _hide_unsolved(readout: Readout, solved):
     """NaN in every field of the grasps without a solution (on the device)."""
     def hide(a):

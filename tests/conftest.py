@@ -12,12 +12,15 @@ jax.config.update("jax_enable_x64", True)
 # loaded, not compiled again. JAXGRASP_TEST_JAX_CACHE="" turns it off.
 _CACHE = os.environ.get("JAXGRASP_TEST_JAX_CACHE",
                         str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
+# jaxgrasp's program cache (traced programs, programs.py) beside it; the
+# variable makes every enable_cache() of the suite (the CLI's, the tour's, a
+# subprocess's) use it, never the user's ~/.cache.
+os.environ["JAXGRASP_CACHE"] = str(Path(_CACHE).parent / "jaxgrasp") if _CACHE else "off"
 if _CACHE:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
-    # jaxgrasp's program cache (traced programs, programs.py) beside it.
     from jaxgrasp import programs  # noqa: E402
 
-    programs.enable_cache(Path(_CACHE).parent / "jaxgrasp")
+    programs.enable_cache()
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
