@@ -13,8 +13,12 @@ Where: $JAXGRASP_CACHE if set ("off", "0" or "" disables the cache), else
 ${XDG_CACHE_HOME:-~/.cache}/jaxgrasp. The command-line tool and the
 experiment scripts call `enable_cache()` at start; a notebook calls it once
 (`jaxgrasp.enable_cache()`). Several processes may share the folder:
-exported programs are written to a temporary file and renamed into place,
-and JAX's cache takes a file lock (filelock) around each read and write.
+exported programs are written to a temporary file and renamed into place;
+JAX writes a compiled entry in one piece and, where a reader finds an entry
+it cannot load, warns and compiles again. JAX's size-bounded mode is left
+off: its eviction scans the whole folder at every write and takes a file
+lock, which made a test suite of thousands of programs 1.5 times slower,
+and it fails on entries that another process wrote without it.
 An entry's key holds the program's name, its argument shapes and static
 data, the versions of jax and jaxlib, the precision, the backend and a hash
 of jaxgrasp's own sources, so that an edit or an upgrade never reads a
@@ -35,9 +39,6 @@ import jax
 
 ENV = "JAXGRASP_CACHE"
 """Environment variable: the cache folder, or "off" / "0" / "" for none."""
-
-XLA_CACHE_BYTES = 4 << 30
-"""The size at which JAX's persistent cache starts evicting (least recently used)."""
 
 _state = {"folder": None}
 
@@ -78,11 +79,6 @@ def enable_cache(folder: str | os.PathLike | None = None) -> pathlib.Path | None
     # Every program, however quick to compile: a mixed batch compiles hundreds.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    try:  # eviction, and with it JAX's file lock around reads and writes
-        import filelock  # noqa: F401
-        jax.config.update("jax_compilation_cache_max_size", XLA_CACHE_BYTES)
-    except ImportError:
-        pass
     _state["folder"] = path
     return path
 
