@@ -209,7 +209,7 @@ def _norm_from_top(top):
 def spectral_norm_plain(X, sweeps=None):
     """`spectral_norm` without its custom derivative: autodiff runs through the
     Jacobi sweeps (reverse mode through the whole LP build was 4-5x slower with
-    it, stop 24; kept for the benchmark's "before" and as the tests' reference)."""
+    it; kept for the benchmark's "before" and as the tests' reference)."""
     return _norm_from_top(jnp.max(symmetric_eigenvalues(gram(X), sweeps)))
 
 
@@ -224,7 +224,7 @@ def spectral_norm(X, sweeps=None):
     differentiating the sweeps. Where the largest eigenvalue is repeated, the
     tied d lambda_i are averaged (as `jnp.max` splits a tie; a subgradient of
     the convex norm, as `jnp.linalg.norm(X, 2)` gives); at X = 0 it is 0, never NaN.
-    Where X has a NaN, value and derivative are NaN (before stop 24 the value was 0).
+    Where X has a NaN, value and derivative are NaN.
     """
     return spectral_norm_plain(X, sweeps)
 

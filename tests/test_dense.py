@@ -143,7 +143,7 @@ def test_spectral_norm_closed_form_derivative(shape):
 @pytest.mark.parametrize("shape", [(3, 3), (3, 2), (2, 4)])
 def test_norms_of_a_matrix_with_a_nan_are_nan(shape):
     """A NaN entry gives a NaN norm and derivative, never the 0 of a zero matrix
-    (the `top > 0` guard read NaN as 0 before stop 24, which hid a NaN in a
+    (a `top > 0` guard alone reads NaN as 0, which would hide a NaN in a
     Jacobian's derivative from margin (26)); the zero matrix still gives 0."""
     rng = np.random.default_rng(sum(shape))
     X = rng.normal(size=shape)
