@@ -5,7 +5,7 @@ so kinematics, Jacobians and dJ/dq are JAX functions of the posture q (and of
 the model's arrays, which the stand-in calibration differentiates). Kernels are
 written for one posture; batch them with `jax.vmap`.
 
-Fingertip convention (documented in the README):
+Fingertip convention (documented in docs/reference.md, "Hands"):
   * a geom or site whose name starts with ``fingertip`` marks a fingertip; the
     rest of its name (after ``fingertip``, stripped of ``_``) names the finger;
   * the geom/site must be a sphere (its radius is size[0]) or a capsule, whose

@@ -12,7 +12,7 @@ from .pdhg import PDHG
 from .solution import LPSolution, LPStatus
 
 # "auto": per LP shape, the fastest solver that met the accuracy target in
-# experiments/bench_pipeline.py (auto.py; README, "Performance").
+# experiments/bench_pipeline.py (auto.py; docs/results.md, "Performance").
 SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": Auto}
 
 

@@ -2,7 +2,7 @@
 target in experiments/bench_pipeline.py (rho* within 1e-6 relative of HiGHS and
 HiGHS's status on every LP).
 
-Measured on this project's 2-core CPU (README, "Performance"): for FPC grasp LPs
+Measured on this project's 2-core CPU (docs/results.md, "Performance"): for FPC grasp LPs
 (51 x 4 with three contacts, 60 x 7 with four) the batched float64 IPM with polish
 is 2.5-5x HiGHS at 1e-13 with every status equal; for soft-finger LPs (579 x 7,
 the sign-enumerated |phi| rows) HiGHS one LP at a time is faster than every
