@@ -64,6 +64,7 @@ from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, progr
 from jaxgrasp import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp import ipm as ipm_lib  # noqa: E402
+from jaxgrasp.lp.fused import FusedIPM  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
 from jaxgrasp.types import Status, filled_bounds, is_free  # noqa: E402
@@ -112,7 +113,10 @@ SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64"
            ("ipm f64 library-linalg", IPM(fused=False)), ("ipm f32", IPM(dtype="float32")),
            ("ipm f64 without polish", IPM(polish=False)),
            ("ipm f64 polish unstaged (before)", _IPMUnstagedPolish()),
-           ("ipm f64 with bound rows (before)", _IPMBoundRows())]
+           ("ipm f64 with bound rows (before)", _IPMBoundRows()),
+           ("fused-ipm f64", FusedIPM()),
+           *((f"fused-ipm f64 block {b} warps {w}", FusedIPM(block=b, num_warps=w))
+             for b in (4, 8, 16, 32, 64) for w in (1, 2, 4, 8))]
 
 
 def card_peaks(device) -> dict | None:
@@ -207,7 +211,7 @@ def floor(lp_shape, iterations, peaks, dtype_bytes, method="pdhg"):
     (n^3 / 3), and about 6 products with A or A^T for the predictor and corrector
     right-hand sides and steps (12 m n flops); it reads A about 7 times."""
     m, n = lp_shape
-    if method == "ipm":
+    if method in ("ipm", "fused-ipm"):
         flops = 2 * m * n * n + n ** 3 // 3 + 12 * m * n + 20 * m
         words = 7 * m * n + 10 * (m + n)
     else:
@@ -216,10 +220,16 @@ def floor(lp_shape, iterations, peaks, dtype_bytes, method="pdhg"):
     out = {"flops_per_iteration": flops, "bytes_per_iteration": words * dtype_bytes,
            "iterations_median": iterations,
            "flops_per_solve": flops * iterations, "bytes_per_solve": words * dtype_bytes * iterations}
+    if method == "fused-ipm":
+        # The fused kernel reads A, b, c and the start once and writes the
+        # iterate once: (m n + 2 m + n) words in, (3 m + 2 n) out.
+        out["bytes_per_solve"] = (m * n + 5 * m + 3 * n) * dtype_bytes
     if peaks:
         key = "fp64" if dtype_bytes == 8 else "fp32"
         out["lps_per_s_compute_floor"] = peaks[key] / out["flops_per_solve"]
         out["lps_per_s_memory_floor"] = peaks["bandwidth"] / out["bytes_per_solve"]
+        out["lps_per_s_floor"] = min(out["lps_per_s_compute_floor"],
+                                     out["lps_per_s_memory_floor"])
     return out
 
 
@@ -328,7 +338,13 @@ def run_case(name, hand, sizes, args, rows, save, device):
             candidates_solvers.append(("mpax r2HPDHG f64 eps 1e-6 (vmap)", None))
         for label, solver in candidates_solvers:
             fn = mpax_solver(1e-6) if solver is None else solver.solve
-            solution, seconds = _solve_chunked(fn, lp, chunk, args.solver_repeats)
+            try:
+                solution, seconds = _solve_chunked(fn, lp, chunk, args.solver_repeats)
+            except Exception as e:  # noqa: BLE001 - e.g. a kernel that does not compile here
+                message = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
+                row["failed"] = row.get("failed", {}) | {label: message}
+                print(f"{name} B={size:>8} {label:34s} failed: {message}", flush=True)
+                continue
             err, agree = accuracy(solution, reference, sample)
             iterations = np.asarray(solution.iterations)
             entry = {"solver": label, "time_per_lp_s": seconds / size, "lps_per_s": size / seconds,
@@ -356,7 +372,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
         # that leaves no more lanes unconverged in the whole batch than the IPM.
         reference_unconverged = next(s["lanes_not_converged"] for s in row["solvers"]
                                      if s["solver"] == "ipm f64")
-        fastest = min((s for s in row["solvers"] if s["solver"].startswith(("pdhg", "ipm"))
+        fastest = min((s for s in row["solvers"] if s["solver"].startswith(("pdhg", "ipm", "fused-ipm"))
                        and (s["max_rel_error"] or 0) <= 1e-6 and s["status_agreement"] == 1.0
                        and s["lanes_not_converged"] <= reference_unconverged),
                       key=lambda s: s["time_per_lp_s"], default=None)
@@ -491,8 +507,11 @@ def format_row(row) -> str:
         lines.append(f"  {stage:44s} {seconds:10.4f} s  {row['batch'] / max(seconds, 1e-12):14.0f} /s")
     for s in row["solvers"]:
         err = "-" if s["max_rel_error"] is None else f"{s['max_rel_error']:.1e}"
+        floor_rate = s.get("floor", {}).get("lps_per_s_floor")
+        of_floor = f"  {s['lps_per_s'] / floor_rate:.2%} of floor" if floor_rate else ""
         lines.append(f"  {s['solver']:44s} {s['lps_per_s']:14.0f} LPs/s  x HiGHS "
-                     f"{s.get('x_highs', 1.0):8.1f}  err {err}  status {s['status_agreement']:.3f}")
+                     f"{s.get('x_highs', 1.0):8.1f}  err {err}  status {s['status_agreement']:.3f}"
+                     f"{of_floor}")
     if "end_to_end" in row:
         e = row["end_to_end"]
         lines.append(f"  end to end ({e['solver']}) {e['seconds']:.3f} s = "
@@ -519,9 +538,10 @@ def main():
     parser.add_argument("--skip-mpax", action="store_true")
     parser.add_argument("--skip-before", action="store_true",
                         help="time only the current stages, not the '(before)' variants beside them")
-    parser.add_argument("--solvers", nargs="+", default=[label for label, _ in SOLVERS],
+    parser.add_argument("--solvers", nargs="+",
+                        default=[label for label, _ in SOLVERS if " block " not in label],
                         choices=[label for label, _ in SOLVERS], metavar="LABEL",
-                        help="batched solvers to race (default all: "
+                        help="batched solvers to race (default all but the fused kernel's block sweep; all: "
                         + ", ".join(repr(label) for label, _ in SOLVERS) + ")")
     parser.add_argument("--tag", default="")
     args = parser.parse_args()

@@ -61,22 +61,30 @@ def cholesky(M, fused=True):
     """Lower Cholesky factor of a symmetric positive definite n x n M.
 
     Returns the factor as a list of rows of scalars (L[i][k], k <= i) when
-    fused and n <= UNROLL_MAX, else the array of `jnp.linalg.cholesky` (whose
-    result is NaN where M is not positive definite). The unrolled pivots are
-    floored at the dtype's tiny so that a singular M gives large, finite
-    numbers, never NaN (the callers check their results).
+    fused and n <= UNROLL_MAX (`cholesky_entries`), else the array of
+    `jnp.linalg.cholesky` (whose result is NaN where M is not positive definite).
     """
     n = M.shape[-1]
     if n > UNROLL_MAX or not fused:
         return jnp.linalg.cholesky(M)
-    tiny = jnp.finfo(M.dtype).tiny
+    return cholesky_entries([[M[i, j] for j in range(i + 1)] for i in range(n)],
+                            jnp.finfo(M.dtype).tiny)
+
+
+def cholesky_entries(M, tiny):
+    """The Cholesky factor of M given as its lower triangle, a list of rows of
+    entries (M[i][j], j <= i): scalars, or arrays of one shape (a block of
+    lanes, as in the fused IPM kernel, `lp/fused.py`). Returns L in the same
+    form. The pivots are floored at `tiny` so that a singular M gives large,
+    finite numbers, never NaN (the callers check their results)."""
+    n = len(M)
     L = [[None] * (i + 1) for i in range(n)]
     for j in range(n):
-        pivot = M[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros((), M.dtype))
+        pivot = M[j][j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros_like(M[j][j]))
         L[j][j] = jnp.sqrt(jnp.maximum(pivot, tiny))
         for i in range(j + 1, n):
-            dot = sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros((), M.dtype))
-            L[i][j] = (M[i, j] - dot) / L[j][j]
+            dot = sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros_like(M[i][j]))
+            L[i][j] = (M[i][j] - dot) / L[j][j]
     return L
 
 
@@ -84,15 +92,20 @@ def cho_solve(L, rhs):
     """Solve (L L^T) x = rhs for a factor from `cholesky`."""
     if not isinstance(L, list):
         return jax.scipy.linalg.cho_solve((L, True), rhs)
+    return jnp.stack(cho_solve_entries(L, [rhs[i] for i in range(len(L))]))
+
+
+def cho_solve_entries(L, rhs):
+    """Solve (L L^T) x = rhs for L from `cholesky_entries` and rhs a list of n
+    entries (scalars or arrays of one shape); returns x as such a list."""
     n = len(L)
     z = [None] * n
     for i in range(n):  # L z = rhs
-        z[i] = (rhs[i] - sum((L[i][k] * z[k] for k in range(i)), jnp.zeros((), rhs.dtype))) / L[i][i]
+        z[i] = (rhs[i] - sum((L[i][k] * z[k] for k in range(i)), jnp.zeros_like(rhs[i]))) / L[i][i]
     x = [None] * n
     for i in reversed(range(n)):  # L^T x = z
-        x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)),
-                           jnp.zeros((), rhs.dtype))) / L[i][i]
-    return jnp.stack(x)
+        x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(z[i]))) / L[i][i]
+    return x
 
 
 def spd_solve(M, rhs, fused=True):

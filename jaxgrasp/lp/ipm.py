@@ -160,36 +160,47 @@ class IPM:
         lp has no bounds (they are rows), so the KKT residuals of `pdhg.kkt`
         reduce to |max(A x - b, 0)|, |c + A^T y| and |c.x + b.y|. a_max: max |A|.
         """
-        eps_abs, eps_rel, mu_floor, _ = self.tolerances(lp.A.dtype)
         Ax, ATy = dense.matvec(lp.A, st.x, self.fused), dense.rmatvec(lp.A, st.y, self.fused)
         primal = jnp.linalg.norm(jnp.maximum(Ax - lp.b, 0.0))
         dual = jnp.linalg.norm(lp.c + ATy)
         pobj, dobj = lp.c @ st.x, -lp.b @ st.y
-        converged = ((primal <= eps_abs + eps_rel * jnp.linalg.norm(lp.b))
-                     & (dual <= eps_abs + eps_rel * jnp.linalg.norm(lp.c))
+        status, done = self.stopping(
+            lp.A.dtype, primal=primal, dual=dual, pobj=pobj, dobj=dobj,
+            b_norm=jnp.linalg.norm(lp.b), c_norm=jnp.linalg.norm(lp.c), y_max=jnp.max(st.y),
+            aty_max=jnp.max(jnp.abs(ATy)), x_max=jnp.max(jnp.abs(st.x)), ax_max=jnp.max(Ax),
+            a_max=a_max, b_max=jnp.max(jnp.abs(lp.b)), c_max=jnp.max(jnp.abs(lp.c)),
+            mean_sy=st.s @ st.y / st.s.shape[0])
+        return st.replace(status=status, done=done, primal_residual=primal, dual_residual=dual,
+                          gap=jnp.abs(pobj - dobj), Ax=Ax, ATy=ATy)
+
+    def stopping(self, dtype, *, primal, dual, pobj, dobj, b_norm, c_norm, y_max, aty_max,
+                 x_max, ax_max, a_max, b_max, c_max, mean_sy):
+        """(status, done) of a lane from its reduced KKT quantities: the primal
+        and dual residual norms, the objectives c.x and -b.y, the norms and
+        largest entries of b, c, y, A^T y, x, A x and A, and the mean
+        complementarity s.y / m (shared by `_evaluate` and the fused kernel,
+        `lp/fused.py`, which reduce them over their own layouts)."""
+        eps_abs, eps_rel, mu_floor, _ = self.tolerances(dtype)
+        converged = ((primal <= eps_abs + eps_rel * b_norm)
+                     & (dual <= eps_abs + eps_rel * c_norm)
                      & (jnp.abs(pobj - dobj) <= eps_abs + eps_rel * (jnp.abs(pobj) + jnp.abs(dobj))))
         # Farkas ray from y, primal ray from x (both grow without bound on infeasible LPs).
-        y_max = jnp.max(st.y)
         b_yn = dobj / -y_max
         farkas = ((b_yn < -self.eps_infeasible)
-                  & (jnp.max(jnp.abs(ATy)) / y_max <= self.eps_infeasible * (1 + jnp.abs(b_yn))
-                     * a_max)
-                  & (y_max > 1e6 * (1 + jnp.max(jnp.abs(lp.c)))))
-        xs = jnp.max(jnp.abs(st.x))
-        x_scale = jnp.where(xs > 0, xs, 1.0)
+                  & (aty_max / y_max <= self.eps_infeasible * (1 + jnp.abs(b_yn)) * a_max)
+                  & (y_max > 1e6 * (1 + c_max)))
+        x_scale = jnp.where(x_max > 0, x_max, 1.0)
         ray = ((pobj / x_scale < -self.eps_infeasible)
-               & (jnp.max(Ax) / x_scale <= self.eps_infeasible * a_max)
-               & (xs > 1e6 * (1 + jnp.max(jnp.abs(lp.b)))))
+               & (ax_max / x_scale <= self.eps_infeasible * a_max)
+               & (x_max > 1e6 * (1 + b_max)))
         status = jnp.where(converged, int(LPStatus.OPTIMAL),
                            jnp.where(farkas, int(LPStatus.PRIMAL_INFEASIBLE),
                                      jnp.where(ray, int(LPStatus.DUAL_INFEASIBLE),
                                                int(LPStatus.NOT_CONVERGED))))
         # Past this complementarity the normal equations are too ill-conditioned
         # to improve the point; stop and let the polish take the exact vertex.
-        stalled = st.s @ st.y / st.s.shape[0] <= mu_floor * (1.0 + jnp.abs(pobj))
-        return st.replace(status=status, done=converged | farkas | ray | stalled,
-                          primal_residual=primal, dual_residual=dual,
-                          gap=jnp.abs(pobj - dobj), Ax=Ax, ATy=ATy)
+        stalled = mean_sy <= mu_floor * (1.0 + jnp.abs(pobj))
+        return status, converged | farkas | ray | stalled
 
     def start_lane(self, lp: LP, lower=None, upper=None, active=True) -> "IPMLane":
         """Scale one LP, add its bounds as rows and evaluate the starting point.
@@ -285,7 +296,16 @@ class IPM:
         if not is_free(lower, upper):  # a free x gets no bound rows
             lower, upper = filled_bounds(lower, upper, (batch, n), lp.A.dtype)
         mask = np.ones(batch, bool) if mask is None else np.asarray(mask, bool).reshape(batch)
-        lane = _start_batch(self, lp, lower, upper, jnp.asarray(mask))
+        lane = self._iterate(_start_batch(self, lp, lower, upper, jnp.asarray(mask)))
+        out = self._finish_staged(lane)
+        if single:
+            out = jax.tree_util.tree_map(lambda a: a[0], out)
+        return out
+
+    def _iterate(self, lane: "IPMLane") -> "IPMLane":
+        """Iterate a started batch in rounds of `round_iters`, compacting the
+        lanes still running after each round (`solve`)."""
+        batch = lane.state.done.shape[0]
         cap = min(self.round_iters, self.max_iters)
         lane = _iterate_batch(self, lane, jnp.asarray(cap, jnp.int32))
         size = batch
@@ -302,11 +322,7 @@ class IPM:
             padded = np.resize(picked, size)
             sub = _iterate_batch(self, lanes.take(lane, padded), jnp.asarray(cap, jnp.int32))
             lane = lane.replace(state=lanes.put(lane.state, sub.state, picked))
-        out = self._finish_staged(lane)
-        if single:
-            out = jax.tree_util.tree_map(lambda a: a[0], out)
-        return out
-
+        return lane
 
     def _finish_staged(self, lane: "IPMLane") -> LPSolution:
         """`finish_lane` over the batch, the polish staged: the first ratio on
