@@ -116,7 +116,7 @@ SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64"
            ("ipm f64 with bound rows (before)", _IPMBoundRows()),
            ("fused-ipm f64", FusedIPM()),
            *((f"fused-ipm f64 block {b} warps {w}", FusedIPM(block=b, num_warps=w))
-             for b in (4, 8, 16, 32, 64) for w in (1, 2, 4, 8))]
+             for b in (1, 2, 4, 8, 16, 32, 64) for w in (1, 2, 4, 8))]
 
 
 def card_peaks(device) -> dict | None:
@@ -357,6 +357,11 @@ def run_case(name, hand, sizes, args, rows, save, device):
                 entry["floor"] = floor(row["lp_shape"], float(np.median(iterations)),
                                        card_peaks(device), 8 if "f64" in label else 4,
                                        label.split()[0])
+            if isinstance(solver, IPM):
+                entry["steps_s"] = ipm_steps(solver, jax.tree_util.tree_map(
+                    lambda a: a[:chunk], lp), size / chunk)
+                print("  " + label + ": " + ", ".join(f"{k} {v:.4f} s"
+                                                      for k, v in entry["steps_s"].items()))
             row["solvers"].append(entry)
             print(f"{name} B={size:>8} {label:34s} {size / seconds:12.0f} LPs/s  err {err}  "
                   f"status {agree:.3f}", flush=True)
@@ -485,6 +490,18 @@ def _passes(fn, parts, passes, ready):
             outs.append((out, real))
         seconds.append(total)
     return seconds, outs
+
+
+def ipm_steps(solver, lp, scale):
+    """Seconds of an IPM's (or the fused IPM's) three steps on one chunk of
+    LPs, times `scale` (chunks per batch): the start (Ruiz scaling, the
+    starting point), the iterations (the rounds, or the fused kernel), and
+    the staged polish; each the fastest of STAGE_REPEATS after a warm-up."""
+    mask = jnp.ones(lp.c.shape[0], bool)
+    lane, start = timed(lambda: ipm_lib._start_batch(solver, lp, None, None, mask))
+    done, iterate = timed(lambda: solver._iterate(lane))
+    _, finish = timed(lambda: solver._finish_staged(done))
+    return {"start": start * scale, "iterations": iterate * scale, "polish": finish * scale}
 
 
 def _solve_chunked(fn, lp, chunk, repeats=1):

@@ -1,4 +1,4 @@
-"""PDHG and IPM against HiGHS on 500 random grasp LPs (FPC and soft, 3-5 contacts,
+"""PDHG, the IPM and the fused IPM kernel against HiGHS on 500 random grasp LPs (FPC and soft, 3-5 contacts,
 random P_max, loads, CM boxes, friction): same status on every case, rho to 1e-7
 (float64) and 1e-4 (float32, on 99 %) relative."""
 
@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp.lp import IPM, PDHG
+from jaxgrasp.lp.fused import FusedIPM, fits
 from jaxgrasp.solve import solve
 from jaxgrasp.types import Status
 
@@ -25,7 +26,10 @@ def reference(model, nc, count):
 
 
 def compare(solver, rtol, fraction):
+    """Asserts the statuses, rho* and violations of every group; returns each
+    group's largest relative rho* error and its LP shape."""
     counts = np.zeros(len(Status), int)
+    errors = {}
     for group in GROUPS:
         batch, ref = reference(*group)
         out = solve(batch, solver=solver)
@@ -35,6 +39,7 @@ def compare(solver, rtol, fraction):
         rho, ref_rho = np.asarray(out.rho)[solved], np.asarray(ref.rho)[solved]
         err = np.abs(rho - ref_rho) / np.maximum(1.0, np.abs(ref_rho))
         assert np.mean(err <= rtol) >= fraction, (group, err.max())
+        errors[group] = (err.max(), np.shape(out.lp.x)[-1], out.num_rows[0])
         infeasible = ref_status == Status.FRICTION_INFEASIBLE
         lp_infeasible = infeasible & ~np.isnan(np.asarray(ref.violation))
         np.testing.assert_allclose(np.asarray(out.violation)[lp_infeasible],
@@ -43,6 +48,7 @@ def compare(solver, rtol, fraction):
     assert counts.sum() >= 500
     assert counts[Status.FRICTION_INFEASIBLE] >= 50 and counts[Status.CANNOT_GRASP] >= 50
     assert counts[Status.GRASPABLE] >= 50
+    return errors
 
 
 def test_pdhg_float64_matches_highs():
@@ -55,6 +61,17 @@ def test_pdhg_float32_matches_highs():
 
 def test_ipm_float64_matches_highs():
     compare(IPM(), rtol=1e-7, fraction=1.0)
+
+
+def test_fused_ipm_float64_matches_highs():
+    """The fused IPM, its kernel interpreted (lp/fused.py): HiGHS's status on
+    every case; rho* within 1e-9 on the groups whose LPs run in the kernel
+    (FPC with 3 and 4 contacts, soft with 3), within the IPM's 1e-7 on the
+    larger ones, which run the IPM's rounds."""
+    errors = compare(FusedIPM(), rtol=1e-7, fraction=1.0)
+    in_kernel = {group: err for group, (err, n, m) in errors.items() if fits(m, n)}
+    assert set(in_kernel) == {("fpc", 3, 100), ("fpc", 4, 100), ("soft", 3, 100)}
+    assert max(in_kernel.values()) <= 1e-9, in_kernel
 
 
 @pytest.mark.parametrize("group", GROUPS[:1])

@@ -6,6 +6,7 @@ immutable configuration objects; `SOLVERS` maps the CLI names to them.
 """
 
 from .auto import Auto
+from .fused import FusedIPM
 from .highs import HiGHS
 from .ipm import IPM
 from .pdhg import PDHG
@@ -13,7 +14,7 @@ from .solution import LPSolution, LPStatus
 
 # "auto": per LP shape, the fastest solver that met the accuracy target in
 # experiments/bench_pipeline.py (auto.py; docs/results.md, "Performance").
-SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "auto": Auto}
+SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "fused-ipm": FusedIPM, "auto": Auto}
 
 
 def get_solver(name: str, field: str = "solver"):
@@ -28,4 +29,4 @@ def get_solver(name: str, field: str = "solver"):
         raise ValueError(f"{field}: expected one of {sorted(SOLVERS)}, got {name!r}") from None
 
 
-__all__ = ["Auto", "IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
+__all__ = ["Auto", "FusedIPM", "IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]

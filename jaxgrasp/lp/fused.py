@@ -197,11 +197,14 @@ def fits(m: int, n: int) -> bool:
 
 
 def default_block(rows: int, interpret: bool) -> int:
-    """LPs per block: on a GPU about 2048 tile entries per block (a power of
-    two, at most 64 lanes); interpreted, 256 lanes (fewer grid steps)."""
+    """LPs per block: on a GPU about 256 tile entries per block (a power of
+    two: 4 LPs of 64 rows; 1 above 256 rows), which keeps a block's tiles in
+    the registers of its warps (H100, 51 x 4 and 60 x 7 LPs, bench_pipeline:
+    blocks of 4 ran 7x faster than of 32); interpreted, 256 lanes (fewer grid
+    steps)."""
     if interpret:
         return 256
-    return int(min(64, max(1, 2048 // rows)))
+    return int(min(64, max(1, 256 // rows)))
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "block", "num_warps", "interpret"))
