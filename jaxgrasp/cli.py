@@ -814,9 +814,10 @@ def _run_options(p, chunk_size: int, out: str | None, out_help: str):
                    "(e.g. configs/fig6.toml, configs/rank.yaml, configs/search.toml; options "
                    "given here override it)")
     p.add_argument("--out", default=out, help=out_help + ("" if out else " (required)"))
-    p.add_argument("--solver", default="auto", help="auto (default: the batched IPM for FPC "
-                   "LPs, HiGHS for soft-finger ones, the fastest exact choice in "
-                   "experiments/bench_pipeline.py), highs, pdhg, ipm")
+    p.add_argument("--solver", default="auto", help="auto (default: on a GPU the fused IPM "
+                   "kernel, else the batched IPM for FPC LPs and HiGHS for soft-finger ones: "
+                   "the fastest exact choice in experiments/bench_pipeline.py), highs, pdhg, "
+                   "ipm, fused-ipm")
     p.add_argument("--chunk-size", type=int, default=chunk_size,
                    help=f"work items per resumable chunk (default {chunk_size})")
     p.add_argument("--quiet", action="store_true",
@@ -840,8 +841,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("case", help="a .json case file or a .jsonl file of cases, one per line")
     p.add_argument("--json", action="store_true", help="print JSON (one object per case)")
     p.add_argument("--solver", default="highs",
-                   help="LP solver: highs (default, float64 reference), ipm, pdhg, or auto "
-                   "(the IPM for FPC, HiGHS for soft)")
+                   help="LP solver: highs (default, float64 reference), ipm, fused-ipm, pdhg, "
+                   "or auto (on a GPU the fused IPM kernel, else the IPM for FPC, HiGHS for soft)")
     p.add_argument("--sensitivity", action="store_true",
                    help="also d rho*/d(P_max, mu, REWS, tau_max, contact positions) "
                    "(envelope theorem, from the solve's own primal and dual solution)")
@@ -902,7 +903,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--collide", choices=["fingertips", "all"], default="fingertips",
                    help="hand geoms that touch the object (default: the fingertips)")
     p.add_argument("--chunk-size", type=int, default=50, help="trials per MJX call")
-    p.add_argument("--solver", default="highs", help="highs (default), ipm, pdhg, auto")
+    p.add_argument("--solver", default="highs", help="highs (default), ipm, fused-ipm, pdhg, auto")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True,
                    help="output folder (fig7.json, fig7.png; experiments/fig7_mjx.py writes "
@@ -914,7 +915,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cm-box", help="CM-box half-widths DX,DY,DZ [m] scaled by t, at the case's load")
     p.add_argument("--force", help="an extra force FX,FY,FZ [N] at the CM scaled by t")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--solver", default="highs", help="highs (default), ipm, pdhg, auto")
+    p.add_argument("--solver", default="highs", help="highs (default), ipm, fused-ipm, pdhg, auto")
     p.set_defaults(func=cmd_capacity)
     p = sub.add_parser("fig6", help="the paper's Fig. 6 (max load vs CM deviation) on the stand-in",
                        allow_abbrev=False)

@@ -165,7 +165,7 @@ def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
     assert second["sensitivity"] is None
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
                                    *[parse_case(c) for c in (solved, infeasible)])
-    expected = jax.vmap(functools.partial(sensitivity, solver=HiGHS()))(batch)
+    expected = jax.jit(jax.vmap(functools.partial(sensitivity, solver=HiGHS())))(batch)
     assert set(first["sensitivity"]) == {"p_max_object", "p_max_finger", "mu_s", "mu_m",
                                          "rews", "tau_max", "position"}
     for name, value in first["sensitivity"].items():

@@ -8,11 +8,10 @@ import pytest
 
 from jaxgrasp.lp import HiGHS, IPM, PDHG
 from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
-from jaxgrasp.program import build_program
 from jaxgrasp.lp.solution import LPStatus
 from jaxgrasp.sensitivity import (rho_star, rho_star_with_status, sensitivity,
                                   sensitivity_at, sensitivity_at_batch)
-from jaxgrasp.solve import solve
+from jaxgrasp.solve import _build_one, solve  # solve()'s compiled builder
 from jaxgrasp.types import LP, Status
 
 from conftest import infeasible_lps, random_problem
@@ -20,7 +19,7 @@ from conftest import infeasible_lps, random_problem
 
 def non_degenerate(problem):
     """Unique primal and dual solution: exactly n active rows, all with positive duals."""
-    lp = build_program(problem).lp
+    lp = _build_one(problem).lp
     out = HiGHS().solve(lp)
     if int(out.status) != 0:
         return False
@@ -103,7 +102,7 @@ def test_full_gradient_and_solver_independence():
 
 def test_lp_value_gradient_in_lp_data():
     """d v/d b = -y, d v/d c = x, d v/d A = y x^T at a non-degenerate optimum."""
-    lp = build_program(CASES[0].values[0]).lp
+    lp = _build_one(CASES[0].values[0]).lp
     out = HiGHS().solve(lp)
     gc, gA, gb = jax.grad(lambda c, A, b: optimal_value(lp.replace(c=c, A=A, b=b), IPM()),
                           argnums=(0, 1, 2))(lp.c, lp.A, lp.b)
@@ -123,13 +122,14 @@ def test_lp_value_and_gradient_are_nan_without_an_optimum(solver):
     def value(c, A, b):
         return optimal_value(LP(c=c, A=A, b=b), solver)
 
+    one, gradient = jax.jit(value), jax.jit(jax.grad(value, argnums=(0, 1, 2)))
     for lp in (infeasible, unbounded):
-        assert np.isnan(float(value(lp.c, lp.A, lp.b)))
-        for g in jax.grad(value, argnums=(0, 1, 2))(lp.c, lp.A, lp.b):
+        assert np.isnan(float(one(lp.c, lp.A, lp.b)))
+        for g in gradient(lp.c, lp.A, lp.b):
             assert np.all(np.isnan(np.asarray(g)))
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), solved, infeasible)
-    values = jax.vmap(value)(batch.c, batch.A, batch.b)
-    grads = jax.vmap(jax.grad(value))(batch.c, batch.A, batch.b)
+    values = jax.jit(jax.vmap(value))(batch.c, batch.A, batch.b)
+    grads = jax.jit(jax.vmap(jax.grad(value)))(batch.c, batch.A, batch.b)
     # min x1 + x2 s.t. 1 <= x1 <= 2, 0.5 <= x2 <= 3: 1.5 at (1, 0.5), d v / d c = x*.
     np.testing.assert_allclose(values[0], 1.5, rtol=1e-8)
     np.testing.assert_allclose(grads[0], [1.0, 0.5], rtol=1e-7)
@@ -165,7 +165,7 @@ def test_rho_star_with_status_matches_solve_and_keeps_the_solved_lanes(solver):
     assert reference.statuses[2:] == [Status.INVALID_INPUT, Status.INVALID_INPUT,
                                       Status.FRICTION_INFEASIBLE, Status.FRICTION_INFEASIBLE]
     # The NaN the LP never reads: its LP alone has an optimum.
-    lp = build_program(cases[Status.INVALID_INPUT]).lp
+    lp = _build_one(cases[Status.INVALID_INPUT]).lp
     assert int(optimal_value_and_status(lp, solver)[1]) == LPStatus.OPTIMAL
 
     put_position = FIELDS["position"][1]

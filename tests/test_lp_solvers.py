@@ -136,13 +136,21 @@ def test_auto_picks_the_measured_solver_per_shape_and_matches_highs():
 
     from jaxgrasp import table2
     from jaxgrasp.lp import IPM, Auto, HiGHS
-    from jaxgrasp.program import build_program
+    from jaxgrasp.solve import _build_one  # solve()'s compiled builder
     from jaxgrasp.solve import solve as solve_grasp
+
+    from jaxgrasp.lp import FusedIPM
 
     for model, chosen in (("fpc", IPM), ("soft", HiGHS)):
         problem = table2.table2_problem(model, "uncertain")
-        lp = build_program(problem).lp
+        lp = _build_one(problem).lp
         assert isinstance(Auto().choose(lp), chosen), model
+        # On a GPU, the fused kernel for both (they fit its tiles); past them, as here.
+        assert type(Auto().choose(lp, backend="gpu")) is FusedIPM, model
+        wide = LP(c=jnp.zeros(4), A=jnp.zeros((1100, 4)), b=jnp.ones(1100))
+        assert type(Auto().choose(wide, backend="gpu")) is HiGHS
+        assert type(Auto().choose(LP(c=lp.c, A=lp.A[:200], b=lp.b[:200]), backend="gpu")) \
+            is FusedIPM
         auto, reference = solve_grasp(problem, solver=Auto()), solve_grasp(problem)
         assert auto.statuses == reference.statuses
         assert float(auto.rho) == pytest.approx(float(reference.rho), rel=1e-10)
@@ -213,7 +221,7 @@ def test_ipm_staged_polish_equals_every_ratio_on_every_lane(monkeypatch):
         gathered.clear()
         solver = IPM(polish_ratios=ratios)
         staged = solver.solve(lp)
-        lanewise = jax.vmap(solver.solve_lane)(lp)
+        lanewise = jax.jit(jax.vmap(solver.solve_lane))(lp)
         assert np.all(np.asarray(staged.polished)), ratios
         np.testing.assert_array_equal(staged.status, lanewise.status)
         np.testing.assert_array_equal(staged.polished, lanewise.polished)
@@ -231,8 +239,8 @@ def test_ipm_free_lp_carries_no_bound_rows_and_matches_infinite_bounds():
     lp = random_lp(16, m=25, n=5, batch=8)
     solver = IPM()
     inf = np.full((8, 5), np.inf)
-    free_lane = jax.vmap(solver.start_lane)(lp)
-    bounded_lane = jax.vmap(solver.start_lane)(lp, -inf, inf)
+    free_lane = jax.jit(jax.vmap(solver.start_lane))(lp)
+    bounded_lane = jax.jit(jax.vmap(solver.start_lane))(lp, -inf, inf)
     assert free_lane.ext.A.shape == (8, 25, 5) and free_lane.lower is None
     assert bounded_lane.ext.A.shape == (8, 35, 5)
     ref = HiGHS().solve(lp)
@@ -245,8 +253,8 @@ def test_ipm_free_lp_carries_no_bound_rows_and_matches_infinite_bounds():
     x = np.asarray(ref.x) + 1e-9 * rng.normal(size=(8, 5))
     y = np.maximum(np.asarray(ref.y) + 1e-9 * rng.normal(size=(8, 25)), 0.0)
     tol = solver.tolerances(jnp.float64)[3]
-    x_free, y_free, ok_free = jax.vmap(lambda *a: polish(*a, None, None, tol))(lp, x, y)
-    x_inf, y_inf, ok_inf = jax.vmap(lambda *a: polish(*a, tol))(lp, x, y, -inf, inf)
+    x_free, y_free, ok_free = jax.jit(jax.vmap(lambda *a: polish(*a, None, None, tol)))(lp, x, y)
+    x_inf, y_inf, ok_inf = jax.jit(jax.vmap(lambda *a: polish(*a, tol)))(lp, x, y, -inf, inf)
     assert np.all(np.asarray(ok_free)) and np.all(np.asarray(ok_inf))
     np.testing.assert_allclose(x_free, x_inf, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(y_free, y_inf, rtol=1e-12, atol=1e-13)

@@ -9,7 +9,7 @@ from jaxgrasp import margins as margins_lib
 from jaxgrasp import program, rews, table2
 from jaxgrasp.grasp import grasp_matrix
 from jaxgrasp.lp import HiGHS, LPStatus
-from jaxgrasp.solve import solve
+from jaxgrasp.solve import _build_one, solve
 from jaxgrasp.types import ContactModel, Formulation, Status
 
 CASES = [("fpc", 3, 0), ("fpc", 4, 1), ("soft", 3, 2), ("soft", 4, 3), ("fpc", 3, 4),
@@ -106,7 +106,7 @@ def test_rho_is_homogeneous_in_the_load(model, make_problem):
 def test_collapsed_lp_equals_per_vertex_lp(model, nc, seed, make_problem):
     problem = make_problem(seed, model=model, num_contacts=nc, cm=(0.006, 0.0, 0.003))
     assert problem.rews.shape[0] == 5
-    collapsed = program.build_program(problem).lp
+    collapsed = _build_one(problem).lp  # build_program, compiled as solve() runs it
     forms = [program.per_vertex_lp(problem, "signs")]
     if model == "soft":
         forms.append(program.per_vertex_lp(problem, "aux"))

@@ -7,8 +7,7 @@ import pytest
 
 from jaxgrasp import lanes
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
-from jaxgrasp.program import build_program
-from jaxgrasp.solve import feasibility_lp, grasp_status, phase_one, solve
+from jaxgrasp.solve import _build_batch, feasibility_lp, grasp_status, phase_one, solve
 from jaxgrasp.types import LP, Status
 
 from conftest import random_grasp_batch
@@ -50,7 +49,7 @@ def batch():
 
 
 def test_phase_one_solves_only_the_chosen_lanes(batch):
-    lp = jax.vmap(build_program)(batch).lp
+    lp = _build_batch(batch).lp  # solve()'s own compiled builder
     chosen = np.zeros(24, bool)
     chosen[[1, 4, 5, 17, 23]] = True
     got = phase_one(IPM(), lp, chosen)
@@ -76,7 +75,7 @@ def test_phase_one_runs_the_programs_of_the_grasp_lps(batch):
     solve's first round ran) compiles no new PDHG loop."""
     from jaxgrasp.lp import pdhg
 
-    lp = jax.vmap(build_program)(batch).lp
+    lp = _build_batch(batch).lp  # solve()'s own compiled builder
     one = feasibility_lp(jax.tree_util.tree_map(lambda a: a[0], lp))
     assert one.A.shape == lp.A.shape[1:]
     torque = np.asarray(lp.A[0, :, -1]) != 0

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import random_problem
 from jaxgrasp import program, xla_flags
+from jaxgrasp.solve import _build_one  # solve()'s compiled builder of one grasp
 
 BATCH = 64  # the fusion went wrong at 64 grasps and more (16 were right; 32 not tried)
 
@@ -32,18 +33,22 @@ def _batch_with_constant_rews(seed=0):
             p_max_object=tile(template.p_max_object), p_max_finger=tile(template.p_max_finger))
         return jax.vmap(program.build_program)(problem).lp.b
 
-    return contacts, lp_b
+    def one_b(k):  # grasp k alone: no batch, nothing broadcast over one
+        return _build_one(template.replace(contacts=problems[k].contacts)).lp.b
+
+    return contacts, lp_b, one_b
 
 
-def test_jitted_lp_of_a_batch_with_a_broadcast_rews_equals_the_eager_lp():
+def test_jitted_lp_of_a_batch_with_a_broadcast_rews_equals_each_grasps_lp():
     """b = -max_l alpha . w_ext,l ((7) collapsed over the REWS) of 64 grasps,
-    built under jit from a REWS broadcast over the batch, equals b built op by
-    op. Without the YNN flag XLA:CPU returned b = 0 for every row here."""
-    contacts, lp_b = _batch_with_constant_rews()
-    eager = np.asarray(lp_b(contacts))
+    built under jit from a REWS broadcast over the batch, equals b of each
+    grasp built alone. Without the YNN flag XLA:CPU returned b = 0 for every
+    row of the batch here (op by op, or for one grasp, b was right)."""
+    contacts, lp_b, one_b = _batch_with_constant_rews()
+    alone = np.stack([np.asarray(one_b(k)) for k in range(BATCH)])
     jitted = np.asarray(jax.jit(lp_b)(contacts))
-    assert np.mean(eager < -1e-6) > 0.3  # the load's rows are not trivial
-    np.testing.assert_allclose(jitted, eager, rtol=1e-12, atol=1e-12)
+    assert np.mean(alone < -1e-6) > 0.3  # the load's rows are not trivial
+    np.testing.assert_allclose(jitted, alone, rtol=1e-12, atol=1e-12)
 
 
 def test_flags_are_in_effect_in_this_process():
@@ -51,7 +56,7 @@ def test_flags_are_in_effect_in_this_process():
     for flag in xla_flags.FLAGS:
         if xla_flags.jaxlib_knows(xla_flags.flag_name(flag)):
             assert flag in value.split()
-    contacts, lp_b = _batch_with_constant_rews()
+    contacts, lp_b, _ = _batch_with_constant_rews()
     assert "__ynn_fusion" not in jax.jit(lp_b).lower(contacts).compile().as_text()
 
 
