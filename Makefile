@@ -24,7 +24,7 @@ demo: $(STAMP)
 # a time (compilation keeps one core busy each); make fails if any fails.
 ACCURACY := $(PY) -m pytest tests/test_solver_accuracy.py
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadfile --durations=15 --ignore=tests/test_solver_accuracy.py
+	$(PY) -m pytest -n auto --dist loadfile --durations=40 --ignore=tests/test_solver_accuracy.py
 	$(ACCURACY) -k pdhg_float64 & first=$$!; $(ACCURACY) -k pdhg_float32; second=$$?; \
 		wait $$first && test $$second -eq 0
 	$(ACCURACY) -k "ipm or phase_one"
