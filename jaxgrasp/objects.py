@@ -279,6 +279,7 @@ def load_mesh(path) -> GraspObject:
     repository root. Vertices are merged (STL stores none shared); the mesh
     must pass `from_trimesh`'s checks.
     """
+    import trimesh  # here, not at import: 0.35 s that most commands never use
     resolved = _resolve_mesh_path(path)
     if resolved.suffix.lower() not in MESH_SUFFIXES:
         raise ObjectError("object.mesh", f"mesh '{path}' has an unsupported format; "
@@ -330,6 +331,7 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
 def _edge_data(mesh: trimesh.Trimesh):
     """Per face edge (F, 3): pseudo-normal (F, 3, 3), dihedral angle (F, 3)
     [rad], and the index of the face across it (F, 3)."""
+    import trimesh
     num_faces = len(mesh.faces)
     # mesh.edges[3 f + k] is edge k of face f; a watertight mesh pairs them all.
     pairs = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=2)
@@ -363,6 +365,7 @@ def _patch_vertices(faces: np.ndarray, neighbour: np.ndarray, smooth: np.ndarray
                     num_vertices: int, rings: int) -> scipy.sparse.csr_matrix:
     """(F, V) pattern: the vertices of the faces within `rings` steps of each
     face, stepping across smooth edges only."""
+    import scipy.sparse
     num_faces = len(faces)
     rows = np.repeat(np.arange(num_faces), 3)[smooth.ravel()]
     step = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, neighbour.ravel()[smooth.ravel()])),
@@ -860,6 +863,7 @@ def to_trimesh(obj: GraspObject, sections: int = PRISM_SECTIONS) -> trimesh.Trim
     primitives as polygonal approximations with vertices on the surface
     (`sections` around a cylinder's or capsule's axis; a sphere is an
     icosphere of 642 vertices)."""
+    import trimesh
     dims = [float(d) for d in np.asarray(obj.dims)]
     if obj.kind is ObjectKind.MESH:
         return trimesh.Trimesh(np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import contacts as contacts_lib
-from . import ik, objects
+from . import ik, objects, programs
 from . import hand as hand_lib
 from .solve import solve
 from .types import ContactModel, Formulation, GraspProblem
@@ -88,17 +88,37 @@ def standin_posture(hand: hand_lib.Hand, q0=STANDIN_Q0) -> ik.IKResult:
 
 def table2_problem(model: str, formulation: str, hand=None, q=None) -> GraspProblem:
     """The Table II grasp on `hand` (default: the stand-in MJCF hand) at posture
-    q (default: its "table2" keyframe)."""
+    q (default: its "table2" keyframe). On the stand-in the problem is built
+    by a program kept in the program cache (`_standin_program`): a new
+    process neither traces MJX's kinematics nor runs the builder op by op."""
     model, formulation = ContactModel(model), Formulation(formulation)
+    standin = hand is None
     hand = standin_hand() if hand is None else hand
     if q is None:
         q = hand.mj.key("table2").qpos
+    if standin:
+        return _standin_program(model, formulation)(jnp.asarray(q))
+    return _build_table2_problem(hand, jnp.asarray(q), model, formulation)
+
+
+def _build_table2_problem(hand, q, model: ContactModel, formulation: Formulation
+                          ) -> GraspProblem:
     fingers = tuple(hand.finger_index(f) for f in STANDIN_FINGERS)
-    contacts = contacts_lib.posture_contacts(hand, jnp.asarray(q), cylinder(), fingers,
-                                             model).contacts
+    contacts = contacts_lib.posture_contacts(hand, q, cylinder(), fingers, model).contacts
     return contacts_lib.grasp_problem(
         contacts, hand, model=model, formulation=formulation, load=LOAD, gravity=(0.0, -1.0, 0.0),
         mu_s=MU_S, mu_m=MU_M, p_max_object=P_MAX, p_max_finger=P_MAX, facets=FACETS)
+
+
+@lru_cache(maxsize=None)
+def _standin_program(model: ContactModel, formulation: Formulation):
+    """posture q -> the Table II problem on the stand-in, a cached program
+    (`programs.cached`) named by the compiled hand's fingerprint, so that an
+    edited MJCF is a new program."""
+    hand = standin_hand()
+    name = f"table2_problem_{model.value}_{formulation.value}_{hand.fingerprint[:16]}"
+    return programs.cached(name)(
+        lambda q: _build_table2_problem(hand, q, model, formulation))
 
 
 def reproduce(hand=None) -> dict:

@@ -13,7 +13,7 @@ from jaxgrasp import candidates, objects, table2
 from jaxgrasp import contacts as contacts_lib
 from jaxgrasp import hand as hand_lib
 from jaxgrasp.solve import solve
-from jaxgrasp.types import ContactModel, Status
+from jaxgrasp.types import ContactModel, Formulation, Status
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +88,20 @@ def test_table2_end_to_end_both_models(standin):
             paper = np.array(table2.PAPER[(model, formulation)]["wrenches"])
             ours = np.asarray(solution.readout.internal_wrenches)
             np.testing.assert_allclose(ours, paper, atol=5e-3 * np.abs(paper).max())
+
+
+def test_table2_problem_of_the_standin_is_its_cached_program(standin):
+    """Without a hand, table2_problem runs a program of the program cache
+    (table2._standin_program); it equals the problem built from the hand
+    directly, leaf for leaf."""
+    for model, formulation in table2.COLUMNS:
+        cached = table2.table2_problem(model, formulation)
+        direct = table2.table2_problem(model, formulation, hand=standin)
+        assert jax.tree_util.tree_structure(cached) == jax.tree_util.tree_structure(direct)
+        for a, b in zip(jax.tree_util.tree_leaves(cached), jax.tree_util.tree_leaves(direct)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
+    program = table2._standin_program(ContactModel.FPC, Formulation.UNCERTAIN)
+    assert program.name.endswith(standin.fingerprint[:16])
 
 
 def test_grasp_data_is_the_papers_rews_and_unknown_settings_are_refused(standin):
