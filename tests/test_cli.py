@@ -67,7 +67,7 @@ def test_missing_file_and_unknown_solver(capsys):
     assert capsys.readouterr().err == UNKNOWN_SOLVER
 
 
-UNKNOWN_SOLVER = "error: --solver: expected one of ['auto', 'highs', 'ipm', 'pdhg'], got 'cplex'\n"
+UNKNOWN_SOLVER = "error: --solver: expected one of ['auto', 'fused-ipm', 'highs', 'ipm', 'pdhg'], got 'cplex'\n"
 
 
 @pytest.mark.parametrize("command", [["capacity", str(CASES / "table2_fpc_uncertain.json"), "--load"],
