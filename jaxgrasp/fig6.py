@@ -75,8 +75,8 @@ def points(models=MODELS, p_max_mm=P_MAX_MM, cm_max_mm: float = CM_MAX_MM,
 
 
 def problems(model: str, p_max_m, cm_m, hand=None):
-    """Batched Table II problems (1 N), one per (P_max [m], CM deviation [m]) pair."""
-    hand = table2.standin_hand() if hand is None else hand
+    """Batched Table II problems (1 N), one per (P_max [m], CM deviation [m]) pair,
+    on `hand` (default: the stand-in, its problem from the program cache)."""
     base = table2.table2_problem(model, "uncertain", hand=hand)
     p_flat, cm_flat = np.ravel(p_max_m), np.ravel(cm_m)
     batch = p_flat.size
