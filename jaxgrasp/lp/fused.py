@@ -266,10 +266,12 @@ def iterate(cfg: IPM, lane: IPMLane, cap, *, block: int, num_warps: int,
 
 @dataclasses.dataclass(frozen=True)
 class FusedIPM(IPM):
-    """The batched IPM (`IPM`, every option the same) whose iterations run in
-    the fused kernel (module docstring): one launch for the whole solve, each
-    block of `block` LPs iterating until its slowest LP is done, so that no
-    rounds or compaction are needed. LPs too large for the kernel (`fits`)
+    """The batched IPM (`IPM`, its options the same but two) whose iterations
+    run in the fused kernel (module docstring): one launch for the whole
+    solve, each block of `block` LPs iterating until its slowest LP is done,
+    so that no rounds or compaction are needed (`round_iters` is unused) and
+    the kernel's n x n algebra is always unrolled (`fused=False` applies to
+    the start and the polish only). LPs too large for the kernel (`fits`)
     run the IPM's rounds. block: LPs per block (default `default_block`);
     num_warps: Triton's warps per block; interpret: None (default) runs the
     kernel interpreted on every backend but the GPU."""
