@@ -13,7 +13,7 @@ same reason. Above `UNROLL_MAX` the library routines are used.
 
 The margins (18), (26) need spectral norms of many 3 x 3 and 4 x 4 matrices;
 `spectral_norm` takes them from unrolled Jacobi eigenvalues of the Gram matrix,
-in place of a batched SVD (3.4x faster margins on the H100, docs/results.md), with a
+in place of a batched SVD (3.4x faster margins on the H100), with a
 closed-form derivative (the top singular pair) so that gradients do not run
 backwards through the sweeps, and the
 pseudo-inverses of the 3 x nq finger Jacobians from one-sided Jacobi

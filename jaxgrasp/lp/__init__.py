@@ -13,7 +13,7 @@ from .pdhg import PDHG
 from .solution import LPSolution, LPStatus
 
 # "auto": per LP shape, the fastest solver that met the accuracy target in
-# experiments/bench_pipeline.py (auto.py; docs/results.md, "Performance").
+# experiments/bench_pipeline.py (auto.py; docs/benchmarks.md).
 SOLVERS = {"highs": HiGHS, "pdhg": PDHG, "ipm": IPM, "fused-ipm": FusedIPM, "auto": Auto}
 
 
