@@ -33,7 +33,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dense
-from ..types import LP  # noqa: F401
 from .ipm import IPM, IPMLane, _start_batch
 from .solution import LPSolution
 
