@@ -36,6 +36,7 @@ import scipy.spatial
 
 from . import contacts as contacts_lib
 from . import devices
+from . import lanes as lane_lib
 from . import hand as hand_lib
 from . import ik, objects
 from .solve import GraspSolution, solve
@@ -249,23 +250,31 @@ def plan(hand: hand_lib.Hand, obj, fingers: tuple, n: int, *, seed: int = 0, poo
 def evaluate(hand: hand_lib.Hand, obj, candidate_plan: CandidatePlan, problem_settings: dict, *,
              indices=None, solver=None, ik_iterations: int = 60) -> CandidateResult:
     """Steps 3-4 for the candidates `indices` of the plan (default all): IK
-    (batch sharded over the local devices), contacts, one batched `solve`."""
+    (batch sharded over the local devices), contacts, one batched `solve`;
+    the batch padded to `lanes.batch_size` (repeating the first candidate,
+    whose padding lanes are not solved), so that every call of up to 64
+    candidates runs the same compiled programs."""
     indices = np.arange(len(candidate_plan)) if indices is None else np.asarray(indices, int)
     fingers = candidate_plan.fingers
     seconds = {"sample": candidate_plan.seconds}
     clock = time.perf_counter()
     mesh = devices.batch_mesh()
-    batched, n = devices.pad_batch(
-        tuple(jnp.asarray(a[indices]) for a in (candidate_plan.points, candidate_plan.normals,
-                                                candidate_plan.starts)), devices.multiple(mesh))
+    n = indices.size
+    if n == 0:
+        raise ValueError("indices: expected at least one candidate of the plan")
+    size = lane_lib.batch_size(n, devices.multiple(mesh))
+    batched, _ = devices.pad_batch(
+        tuple(np.asarray(a)[indices] for a in (candidate_plan.points, candidate_plan.normals,
+                                               candidate_plan.starts)), size)
     shared = devices.replicate((hand, obj, candidate_plan.object_pose), mesh)
-    ik_result, contacts = devices.unpad(ik_and_contacts(
-        shared[0], shared[1], *devices.shard(batched, mesh), shared[2], fingers,
-        problem_settings.get("model", "fpc"), ik_iterations), n)
-    reachable = np.asarray(ik_result.converged) & candidate_plan.sampled[indices]
+    ik_result, contacts = ik_and_contacts(
+        shared[0], shared[1], *devices.shard(tuple(map(jnp.asarray, batched)), mesh), shared[2],
+        fingers, problem_settings.get("model", "fpc"), ik_iterations)
     seconds["ik_contacts"], clock = time.perf_counter() - clock, time.perf_counter()
-    problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
-    solution = solve(problem, solver=solver)
+    problem = contacts_lib.grasp_problem(contacts, hand, batch=size, **problem_settings)
+    solution = solve(problem, solver=solver, lanes=np.arange(size) < n)
+    ik_result, problem, solution = devices.unpad((ik_result, problem, solution), n)
+    reachable = np.asarray(ik_result.converged) & candidate_plan.sampled[indices]
     seconds["lp"] = time.perf_counter() - clock
     status = np.where(reachable, np.asarray(solution.status), int(Status.UNREACHABLE))
     hide = ~np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])

@@ -21,6 +21,7 @@ object frame, as the Table II stand-in is).
 from __future__ import annotations
 
 import functools
+import inspect
 from typing import NamedTuple
 
 import jax
@@ -29,7 +30,7 @@ import numpy as np
 
 from . import frames, objects, rews
 from . import hand as hand_lib
-from .types import ContactModel, Contacts, GraspProblem, chain_indices
+from .types import ContactModel, Contacts, Formulation, GraspProblem, NmuFriction, chain_indices
 
 
 class Pose(NamedTuple):
@@ -148,6 +149,18 @@ def grasp_data(*, model="fpc", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
                 p_max_object=float(p_max_object), p_max_finger=float(p_max_finger))
 
 
+def normal_structure(structure: dict) -> dict:
+    """Every STRUCTURE_SETTINGS entry, the defaults of `grasp_problem` filled
+    in and each value in one spelling ("fpc" or ContactModel.FPC, 8 or 8.0),
+    so that equal structures are equal static data of a compiled program."""
+    defaults = inspect.signature(grasp_problem).parameters
+    full = {k: structure.get(k, defaults[k].default) for k in STRUCTURE_SETTINGS}
+    return {"model": ContactModel(full["model"]).value,
+            "formulation": Formulation(full["formulation"]).value,
+            "facets": int(full["facets"]),
+            "nmu_friction": NmuFriction(full["nmu_friction"]).value}
+
+
 def split_settings(settings: dict) -> tuple[dict, dict]:
     """(structure, data) of grasp_problem keyword arguments: the
     STRUCTURE_SETTINGS among them, and `grasp_data` of the DATA_SETTINGS.
@@ -157,8 +170,8 @@ def split_settings(settings: dict) -> tuple[dict, dict]:
     if unknown:
         raise ValueError(f"problem_settings: unknown key {unknown[0]!r}; expected one of "
                          f"{', '.join(known)}")
-    structure = {k: v for k, v in settings.items() if k in STRUCTURE_SETTINGS}
-    data = grasp_data(model=structure.get("model", "fpc"),
+    structure = normal_structure({k: v for k, v in settings.items() if k in STRUCTURE_SETTINGS})
+    data = grasp_data(model=structure["model"],
                       **{k: v for k, v in settings.items() if k in DATA_SETTINGS})
     return structure, data
 

@@ -14,8 +14,8 @@ A solver that runs in rounds shrinks its sub-batch with `next_size`. `take` and
 `put` are jitted on the bucket's shape, so that the number of running lanes
 (which changes every round) never causes a compilation.
 
-Sub-batches are at least `MIN_SUB_BATCH` lanes (or the whole batch, if it is
-smaller). Without that floor, every chunk of a large run met small sizes of
+Sub-batches are at least `MIN_SUB_BATCH` lanes, and a batch of fewer than
+twice that many runs its sub-batches at its own size (`sub_batch_size`). Without that floor, every chunk of a large run met small sizes of
 its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
 size compiled the solver's graphs again: in the second of four chunks of
 1000 FPC postures, 10 compilations and 5.3-5.7 s on a 2-core CPU; with the
@@ -48,8 +48,21 @@ MIN_SUB_BATCH = 64
 
 def sub_batch_size(count: int, total: int, multiple: int = 1) -> int:
     """The sub-batch size for `count` lanes of a batch of `total`: their
-    bucket, and at least the bucket of min(MIN_SUB_BATCH, total)."""
-    return max(bucket(count, multiple), bucket(min(MIN_SUB_BATCH, total), multiple))
+    bucket, and at least the bucket of min(MIN_SUB_BATCH, total); `total`
+    itself where that would exceed half of it (a small batch): such a
+    sub-batch costs about what the batch does, and the batch's own shape
+    runs the programs the batch compiled, where another size compiles them
+    all again (the phase 1, the polish retries and the PDHG rounds of a
+    batch of 100 grasps)."""
+    size = max(bucket(count, multiple), bucket(min(MIN_SUB_BATCH, total), multiple))
+    return total if 2 * size > total and total % multiple == 0 else size
+
+
+def batch_size(n: int, multiple: int = 1, smallest: int = MIN_SUB_BATCH) -> int:
+    """The size a batch of n lanes is padded to before a compiled program runs
+    it (candidates, posture searches): its bucket, and at least `smallest`, so
+    that batches of 3, 20 or 64 candidates run one program, not three."""
+    return max(bucket(n, multiple), devices.round_up(smallest, multiple))
 
 
 def next_size(running: int, size: int, multiple: int = 1) -> int:

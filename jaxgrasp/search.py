@@ -324,6 +324,9 @@ class SearchResult:
 TRACED_SETTINGS = ("target", "steps", "learning_rate", "contact_tol", "surface_weight",
                    "penetration_weight", "clearance", "elastic_weight", "violation_tol")
 MIN_HISTORY = 256
+SMALLEST_BATCH = 8
+"""The fewest lanes a search runs (`lanes.batch_size`): the loop compiles for
+minutes on a CPU, so that searches of 1 to 8 candidates share it."""
 
 
 def _split_settings(settings: SearchSettings):
@@ -459,8 +462,9 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     or cannot grasp); re-verify every result with HiGHS. problem_settings:
     contacts.grasp_problem keyword arguments (formulation "uncertain").
 
-    The batch is padded to a power of two (repeating the first candidate) and
-    sharded over the local devices (`devices`); padding is dropped from the result."""
+    The batch is padded to a power of two, at least SMALLEST_BATCH lanes
+    (repeating the first candidate; one compiled loop for every search of up
+    to that many candidates), and sharded over the local devices (`devices`); padding is dropped from the result."""
     q0 = np.atleast_2d(np.asarray(q0, float))
     if q0.ndim != 2 or q0.shape[1] != hand.num_joints:
         raise ValueError(f"q0: expected (B, {hand.num_joints}) joint values, got {q0.shape}")
@@ -477,7 +481,8 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     variables = {"q": q0}
     if settings.optimise_pose:
         variables["pose"] = np.zeros((n, 6))
-    variables, _ = devices.pad_batch(variables, lanes.bucket(n, devices.multiple(mesh)))
+    variables, _ = devices.pad_batch(variables, lanes.batch_size(n, devices.multiple(mesh),
+                                                                 SMALLEST_BATCH))
     variables = devices.shard(jax.tree_util.tree_map(jnp.asarray, variables), mesh)
     shared = devices.replicate((hand, obj, target, object_pose), mesh)
     static, history_length, traced = _split_settings(settings)

@@ -3,7 +3,21 @@
 import os
 from pathlib import Path
 
-import jax
+# The suite compiles hundreds of programs and runs each a few times, so it
+# has XLA:CPU's backend compile without LLVM's optimisations: on a 2-core
+# CPU a first solve of 16 grasps compiled in 5.6 s in place of 10.4 s
+# (HiGHS path), 5.1 in place of 7.8 (IPM) and 16.6 in place of 23.5 (PDHG),
+# and ran at most 2x slower. The values agree with the optimised programs'
+# to rounding (every tolerance of the suite holds at either level);
+# JAXGRASP_TEST_XLA_OPTIMISE=1 keeps XLA's default level.
+# (Set before jaxgrasp merges its own flags and before JAX starts a backend;
+# the suite's subprocesses inherit it.)
+if os.environ.get("JAXGRASP_TEST_XLA_OPTIMISE", "0") != "1" and \
+        "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # A persistent compilation cache shared by the suite's processes (the xdist

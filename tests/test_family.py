@@ -12,7 +12,6 @@ import pytest
 
 from jaxgrasp import family
 from jaxgrasp.lp import HiGHS, IPM
-from jaxgrasp.program import build_program
 from jaxgrasp.solve import solve
 from jaxgrasp.types import Formulation, NmuFriction
 
@@ -83,13 +82,13 @@ def test_padded_lp_is_the_grasps_own_lp_row_for_row(kinds):
     """On each grasp's active rows (`row_mask`) the padded LP equals its own LP
     (A, b; the REWS padding by a repeated vertex leaves the min-collapse
     exact); the other rows are 0 <= max|b|; the margins are the grasp's."""
-    build = jax.jit(jax.vmap(build_program))
-    fam_build = jax.jit(jax.vmap(build_program))
+    build = solve_lib._build_batch  # the programs `solve` and `solve_many` run (shared below)
     for problems in kinds:
         fam = family.family_of(problems[0])
         own = jax.tree_util.tree_map(np.asarray, build(family.stack(problems)))
-        padded = jax.tree_util.tree_map(
-            np.asarray, fam_build(family.stack([family.pad(p, fam) for p in problems])))
+        members = [family.pad(p, fam) for p in problems]
+        padded = jax.tree_util.tree_map(np.asarray, build(family.stack(
+            members + [members[0]] * (family.LANES - len(members)))))
         for k, p in enumerate(problems):
             mask = family.row_mask(p, fam)
             assert mask.sum() == own.lp.A.shape[1] == own.num_rows

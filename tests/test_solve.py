@@ -16,10 +16,13 @@ from conftest import random_grasp_batch
 def test_bucket_and_pick():
     assert [lanes.bucket(n) for n in (0, 1, 2, 3, 5, 64, 65)] == [1, 1, 2, 4, 8, 64, 128]
     assert lanes.bucket(5, multiple=3) == 9
-    # A batch smaller than MIN_SUB_BATCH: the sub-batch is that batch's bucket.
+    # A batch smaller than 2 MIN_SUB_BATCH: the sub-batch has the batch's size
+    # (its programs are the batch's).
     picked, padded = lanes.pick(np.array([False, True, False, True, True]))
     np.testing.assert_array_equal(picked, [1, 3, 4])
-    np.testing.assert_array_equal(padded, [1, 3, 4, 1, 3, 4, 1, 3])
+    np.testing.assert_array_equal(padded, [1, 3, 4, 1, 3])
+    assert lanes.sub_batch_size(3, 100) == 100 and lanes.sub_batch_size(3, 128) == 64
+    assert lanes.sub_batch_size(70, 100) == 100 and lanes.sub_batch_size(3, 99, multiple=4) == 64
     rows = lanes.take({"a": np.arange(10.0).reshape(5, 2)}, padded)["a"]
     np.testing.assert_array_equal(rows[:4], [[2, 3], [6, 7], [8, 9], [2, 3]])
     # A large batch: 3 lanes are padded to MIN_SUB_BATCH, 100 to their bucket.
