@@ -113,6 +113,23 @@ def test_unknown_grasp_setting_is_refused(setup):
                       search.SearchSettings(steps=1))
 
 
+def test_equal_structures_are_one_static_key():
+    """Settings that spell one structure differently (defaults left out, enums
+    or strings, 8.0 facets) give one static key of the compiled loop; another
+    structure gives another."""
+    from jaxgrasp.types import ContactModel
+
+    short = search.Target.of(FINGERS, {"model": "fpc", "load": 1.8})
+    spelled = search.Target.of(FINGERS, {"model": ContactModel.FPC, "formulation": "uncertain",
+                                         "facets": 8.0, "nmu_friction": "equivalent",
+                                         "mu_s": 0.4})
+    assert short.structure == spelled.structure and hash(short.structure) == hash(spelled.structure)
+    other = search.Target.of(FINGERS, {"model": "fpc", "facets": 6})
+    assert other.structure != short.structure
+    with pytest.raises(ValueError, match="not a valid ContactModel"):
+        search.Target.of(FINGERS, {"model": "point"})
+
+
 def test_a_step_limit_below_one_is_refused(setup):
     hand, obj, q0, _ = setup
     with pytest.raises(ValueError, match="settings.steps: expected an integer >= 1"):

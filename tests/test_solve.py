@@ -23,6 +23,10 @@ def test_bucket_and_pick():
     np.testing.assert_array_equal(padded, [1, 3, 4, 1, 3])
     assert lanes.sub_batch_size(3, 100) == 100 and lanes.sub_batch_size(3, 128) == 64
     assert lanes.sub_batch_size(70, 100) == 100 and lanes.sub_batch_size(3, 99, multiple=4) == 64
+    # A batch that a compiled program runs: its bucket, at least the smallest size.
+    assert [lanes.batch_size(n) for n in (1, 64, 65, 200)] == [64, 64, 128, 256]
+    assert lanes.batch_size(3, smallest=8) == 8 and lanes.batch_size(9, 4, 8) == 16
+    assert lanes.batch_size(1, 3, 8) == 9  # a multiple of the device count
     rows = lanes.take({"a": np.arange(10.0).reshape(5, 2)}, padded)["a"]
     np.testing.assert_array_equal(rows[:4], [[2, 3], [6, 7], [8, 9], [2, 3]])
     # A large batch: 3 lanes are padded to MIN_SUB_BATCH, 100 to their bucket.
