@@ -227,8 +227,9 @@ def test_ipm_staged_polish_equals_every_ratio_on_every_lane(monkeypatch):
         np.testing.assert_array_equal(staged.polished, lanewise.polished)
         np.testing.assert_allclose(staged.x, lanewise.x, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(staged.objective, HiGHS().solve(lp).objective, rtol=1e-9)
-        # 1e30: every lane goes on to the second stage; 1.0: none needs it.
-        assert gathered == ([16] if ratios[0] == 1e30 else []), ratios
+        # 1e30: every lane goes on to the second stage (a sub-batch of the
+        # batch's own 12 lanes: `lanes.sub_batch_size`); 1.0: none needs it.
+        assert gathered == ([12] if ratios[0] == 1e30 else []), ratios
 
 
 def test_ipm_free_lp_carries_no_bound_rows_and_matches_infinite_bounds():
