@@ -15,8 +15,8 @@ A solver that runs in rounds shrinks its sub-batch with `next_size`. `take` and
 (which changes every round) never causes a compilation.
 
 Sub-batches are at least `MIN_SUB_BATCH` lanes, and a batch of fewer than
-twice that many runs its sub-batches at its own size (`sub_batch_size`). Without that floor, every chunk of a large run met small sizes of
-its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
+twice that many runs its sub-batches at its own size (`sub_batch_size`).
+Without that floor, every chunk of a large run met small sizes of its own (a phase 1 of 3 lanes in one chunk, of 9 in the next), and each new
 size compiled the solver's graphs again: in the second of four chunks of
 1000 FPC postures, 10 compilations and 5.3-5.7 s on a 2-core CPU; with the
 floor none, 0.07-0.14 s (`experiments/bench_compaction.py`). A floor of 8 or

@@ -464,7 +464,8 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
 
     The batch is padded to a power of two, at least SMALLEST_BATCH lanes
     (repeating the first candidate; one compiled loop for every search of up
-    to that many candidates), and sharded over the local devices (`devices`); padding is dropped from the result."""
+    to that many candidates), and sharded over the local devices
+    (`devices`); padding is dropped from the result."""
     q0 = np.atleast_2d(np.asarray(q0, float))
     if q0.ndim != 2 or q0.shape[1] != hand.num_joints:
         raise ValueError(f"q0: expected (B, {hand.num_joints}) joint values, got {q0.shape}")

@@ -10,12 +10,14 @@ from pathlib import Path
 # and ran at most 2x slower. The values agree with the optimised programs'
 # to rounding (every tolerance of the suite holds at either level);
 # JAXGRASP_TEST_XLA_OPTIMISE=1 keeps XLA's default level.
-# (Set before jaxgrasp merges its own flags and before JAX starts a backend;
-# the suite's subprocesses inherit it.)
-if os.environ.get("JAXGRASP_TEST_XLA_OPTIMISE", "0") != "1" and \
-        "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_backend_optimization_level=0").strip()
+# (Merged as jaxgrasp merges its own flags: a flag the user set wins, and one
+# that jaxlib does not know is left out, since XLA aborts on it; set before
+# JAX starts a backend, and inherited by the suite's subprocesses.)
+from jaxgrasp import xla_flags  # noqa: E402
+
+if os.environ.get("JAXGRASP_TEST_XLA_OPTIMISE", "0") != "1":
+    os.environ["XLA_FLAGS"] = xla_flags.merged(os.environ.get("XLA_FLAGS", ""),
+                                               ("--xla_backend_optimization_level=0",))
 
 import jax  # noqa: E402
 
