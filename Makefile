@@ -18,16 +18,11 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp table2
 	$(VENV)/bin/jaxgrasp fig6 --config configs/fig6.toml --restart
 
-# The main suite runs on every core (pytest-xdist, one worker per core, a test
-# module per worker at a time). The 500-LP solver-accuracy tests compile many
-# programs; each runs in a process of its own (see tests/conftest.py), two at
-# a time (compilation keeps one core busy each); make fails if any fails.
-ACCURACY := $(PY) -m pytest tests/test_solver_accuracy.py
+# The suite runs on every core (pytest-xdist, one worker per core). A unit of
+# work is a test module, or one of the long solver-accuracy runs; the longest
+# start first (tests/conftest.py: LONGEST_FIRST).
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadfile --durations=40 --ignore=tests/test_solver_accuracy.py
-	$(ACCURACY) -k pdhg_float64 & first=$$!; $(ACCURACY) -k pdhg_float32; second=$$?; \
-		wait $$first && test $$second -eq 0
-	$(ACCURACY) -k "ipm or phase_one"
+	$(PY) -m pytest -n auto --dist loadgroup --no-loadscope-reorder --durations=40
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,6 +1,7 @@
 """PDHG, the IPM and the fused IPM kernel against HiGHS on 500 random grasp LPs (FPC and soft, 3-5 contacts,
 random P_max, loads, CM boxes, friction): same status on every case, rho to 1e-7
-(float64) and 1e-4 (float32, on 99 %) relative."""
+(float64, on every case) and 1e-4 (float32, on 99 % of the 500 cases; no case
+off by more than 1e-2) relative."""
 
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ def compare(solver, rtol, fraction):
     """Asserts the statuses, rho* and violations of every group; returns each
     group's largest relative rho* error and its LP shape."""
     counts = np.zeros(len(Status), int)
-    errors = {}
+    errors, every_error = {}, []
     for group in GROUPS:
         batch, ref = reference(*group)
         out = solve(batch, solver=solver)
@@ -38,7 +39,10 @@ def compare(solver, rtol, fraction):
         solved = np.isin(ref_status, [Status.GRASPABLE, Status.CANNOT_GRASP])
         rho, ref_rho = np.asarray(out.rho)[solved], np.asarray(ref.rho)[solved]
         err = np.abs(rho - ref_rho) / np.maximum(1.0, np.abs(ref_rho))
-        assert np.mean(err <= rtol) >= fraction, (group, err.max())
+        if fraction == 1.0:
+            assert np.all(err <= rtol), (group, err.max())
+        assert np.all(err <= 100 * rtol), (group, err.max())
+        every_error.append(err)
         errors[group] = (err.max(), np.shape(out.lp.x)[-1], out.num_rows[0])
         infeasible = ref_status == Status.FRICTION_INFEASIBLE
         lp_infeasible = infeasible & ~np.isnan(np.asarray(ref.violation))
@@ -46,6 +50,11 @@ def compare(solver, rtol, fraction):
                                    np.asarray(ref.violation)[lp_infeasible], rtol=max(rtol, 1e-6))
         counts += np.bincount(ref_status, minlength=len(Status))
     assert counts.sum() >= 500
+    # The fraction is of all the solved cases: a group of 20 to 100 would
+    # otherwise allow no case at all beyond rtol, where a float32 solve's
+    # rounding (which changes with the CPU's instruction set) can put one.
+    every_error = np.concatenate(every_error)
+    assert np.mean(every_error <= rtol) >= fraction, np.sort(every_error)[-5:]
     assert counts[Status.FRICTION_INFEASIBLE] >= 50 and counts[Status.CANNOT_GRASP] >= 50
     assert counts[Status.GRASPABLE] >= 50
     return errors
