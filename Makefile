@@ -18,11 +18,11 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp table2
 	$(VENV)/bin/jaxgrasp fig6 --config configs/fig6.toml --restart
 
-# The suite runs on every core (pytest-xdist, one worker per core). A unit of
-# work is a test module, or one of the long solver-accuracy runs; the longest
-# start first (tests/conftest.py: LONGEST_FIRST).
+# The suite runs on every core (pytest-xdist, one worker per core, a test
+# module per worker at a time), the longest modules first (tests/conftest.py:
+# LONGEST_FIRST; --no-loadscope-reorder keeps that order).
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup --no-loadscope-reorder --durations=40
+	$(PY) -m pytest -n auto --dist loadfile --no-loadscope-reorder --durations=40
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -135,39 +135,24 @@ def _free_compiled_programs():
     jax.clear_caches()
 
 
-# make test runs the suite on every core (pytest-xdist, --dist loadgroup): a
-# test module is one unit of work (its module fixtures are computed once),
-# and each of the solver-accuracy runs below is a unit of its own. The units
-# start longest first, so that the last minutes keep both cores busy rather
-# than leaving one to finish a long module alone. The rest follow in
-# collection order. (The order is a schedule, never a dependency: each test
-# module runs alone too.)
+# make test runs the suite on every core (pytest-xdist, --dist loadfile): a
+# test module is one unit of work (its module fixtures are computed once).
+# The longest modules start first, so that the last minutes keep both cores
+# busy rather than leaving one to finish a long module alone; the rest follow
+# in collection order. (A schedule, never a dependency: each module also runs
+# alone.)
 LONGEST_FIRST = (
-    "test_solver_accuracy.py::test_pdhg_float64",
-    "test_solver_accuracy.py::test_pdhg_float32",
+    "test_solver_accuracy_pdhg_float64.py", "test_solver_accuracy_pdhg_float32.py",
     "test_gradients.py", "test_search.py", "test_contacts.py", "test_rank.py",
     "test_lp_solvers.py", "test_program.py", "test_devices.py", "test_hand.py",
     "test_cli.py", "test_dense.py", "test_family.py", "test_solver_accuracy.py",
 )
 
 
-def work_unit(nodeid: str) -> str:
-    """The unit of work (xdist group) of a test: its module, or for a PDHG
-    accuracy test the test itself."""
-    module, _, name = nodeid.partition("::")
-    module = module.rsplit("/", 1)[-1]
-    for unit in LONGEST_FIRST:
-        if "::" in unit and f"{module}::{name}".startswith(unit):
-            return unit
-    return module
-
-
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     def rank(item):
-        unit = work_unit(item.nodeid)
-        return LONGEST_FIRST.index(unit) if unit in LONGEST_FIRST else len(LONGEST_FIRST)
+        module = item.nodeid.partition("::")[0].rsplit("/", 1)[-1]
+        return LONGEST_FIRST.index(module) if module in LONGEST_FIRST else len(LONGEST_FIRST)
 
-    for item in items:
-        item.add_marker(pytest.mark.xdist_group(work_unit(item.nodeid)))
     items.sort(key=rank)  # stable: the collection order within a rank

@@ -125,7 +125,7 @@ def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
     lines = (CASES / "table2_all.jsonl").read_text().splitlines()
     # Three families (FPC and soft with 3 contacts, FPC with 4), each of the
     # batched solvers' compilations a minute on a CPU; the solvers' accuracy on
-    # every contact count is tests/test_solver_accuracy.py's.
+    # every contact count is tests/solver_accuracy.py's.
     for seed, (model, nc) in enumerate([("fpc", 4), ("fpc", 3), ("soft", 3), ("fpc", 4)]):
         case = problem_to_case(random_problem(seed, model=model, num_contacts=nc, load=2.0 + seed))
         lines.append(json.dumps(case))

@@ -1,0 +1,58 @@
+"""The 500-LP accuracy set of the test_solver_accuracy*.py modules: a batched
+solver against HiGHS on 500 random grasp LPs (FPC and soft, 3-5 contacts,
+random P_max, loads, CM boxes, friction): the same status on every case, and
+rho* to 1e-7 relative (float64, on every case) or 1e-4 (float32, on 99 % of
+the 500 cases, and no case off by more than 1e-2)."""
+
+import numpy as np
+
+from jaxgrasp.solve import solve
+from jaxgrasp.types import Status
+
+from conftest import random_grasp_batch
+
+GROUPS = [("fpc", 3, 100), ("fpc", 4, 100), ("fpc", 5, 100), ("soft", 3, 100), ("soft", 4, 80),
+          ("soft", 5, 20)]
+_REFERENCE = {}
+
+
+def reference(model, nc, count):
+    key = (model, nc, count)
+    if key not in _REFERENCE:
+        batch = random_grasp_batch(model, nc, count, 10000 * nc + (0 if model == "fpc" else 5000))
+        _REFERENCE[key] = (batch, solve(batch))
+    return _REFERENCE[key]
+
+
+def compare(solver, rtol, fraction):
+    """Asserts the statuses, rho* and violations of every group; returns each
+    group's largest relative rho* error and its LP shape."""
+    counts = np.zeros(len(Status), int)
+    errors, every_error = {}, []
+    for group in GROUPS:
+        batch, ref = reference(*group)
+        out = solve(batch, solver=solver)
+        status, ref_status = np.asarray(out.status), np.asarray(ref.status)
+        np.testing.assert_array_equal(status, ref_status, err_msg=f"{group}")
+        solved = np.isin(ref_status, [Status.GRASPABLE, Status.CANNOT_GRASP])
+        rho, ref_rho = np.asarray(out.rho)[solved], np.asarray(ref.rho)[solved]
+        err = np.abs(rho - ref_rho) / np.maximum(1.0, np.abs(ref_rho))
+        if fraction == 1.0:
+            assert np.all(err <= rtol), (group, err.max())
+        assert np.all(err <= 100 * rtol), (group, err.max())
+        every_error.append(err)
+        errors[group] = (err.max(), np.shape(out.lp.x)[-1], out.num_rows[0])
+        infeasible = ref_status == Status.FRICTION_INFEASIBLE
+        lp_infeasible = infeasible & ~np.isnan(np.asarray(ref.violation))
+        np.testing.assert_allclose(np.asarray(out.violation)[lp_infeasible],
+                                   np.asarray(ref.violation)[lp_infeasible], rtol=max(rtol, 1e-6))
+        counts += np.bincount(ref_status, minlength=len(Status))
+    assert counts.sum() >= 500
+    # The fraction is of all the solved cases: a group of 20 to 100 would
+    # otherwise allow no case at all beyond rtol, where a float32 solve's
+    # rounding (which changes with the CPU's instruction set) can put one.
+    every_error = np.concatenate(every_error)
+    assert np.mean(every_error <= rtol) >= fraction, np.sort(every_error)[-5:]
+    assert counts[Status.FRICTION_INFEASIBLE] >= 50 and counts[Status.CANNOT_GRASP] >= 50
+    assert counts[Status.GRASPABLE] >= 50
+    return errors
