@@ -19,7 +19,6 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import table2
@@ -80,14 +79,16 @@ def problems(model: str, p_max_m, cm_m, hand=None):
     base = table2.table2_problem(model, "uncertain", hand=hand)
     p_flat, cm_flat = np.ravel(p_max_m), np.ravel(cm_m)
     batch = p_flat.size
-    rews = jnp.asarray(np.stack([rews_vertices(1.0, c) for c in cm_flat]))
+    rews = jax.device_put(np.stack([rews_vertices(1.0, c) for c in cm_flat]))
 
     def tile(a):
-        return jnp.broadcast_to(jnp.asarray(a), (batch,) + jnp.shape(a))
+        # On the host, then one transfer: jnp.broadcast_to (and jnp.asarray of
+        # a numpy array) would each be a small compiled program per leaf shape.
+        return jax.device_put(np.array(np.broadcast_to(np.asarray(a), (batch,) + np.shape(a))))
 
     return dataclasses.replace(
         jax.tree_util.tree_map(tile, base), rews=rews,
-        p_max_object=jnp.asarray(p_flat), p_max_finger=jnp.asarray(p_flat))
+        p_max_object=jax.device_put(p_flat), p_max_finger=jax.device_put(p_flat))
 
 
 def rews_vertices(load: float, cm: float) -> np.ndarray:

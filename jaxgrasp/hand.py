@@ -323,11 +323,14 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     lower = np.where(limited, mj.jnt_range[:, 0], -np.inf)
     upper = np.where(limited, mj.jnt_range[:, 1], np.inf)
     finger_joints = np.stack([_chain_joints(mj, t[1]) for t in tips])
+    # jax.device_put, not jnp.asarray: in eager mode jnp.asarray of a host
+    # array runs a small compiled program per shape (a new process loads each).
+    put = jax.device_put
     return Hand(
-        model=mjx.put_model(mj), tip_center=jnp.asarray(np.stack([t[2] for t in tips])),
-        tip_radius=jnp.asarray([t[3] for t in tips]), tau_max=jnp.asarray(tau),
-        stiffness=jnp.asarray(kp), q_lower=jnp.asarray(lower), q_upper=jnp.asarray(upper),
-        finger_joints=jnp.asarray(finger_joints),
+        model=mjx.put_model(mj), tip_center=put(np.stack([t[2] for t in tips])),
+        tip_radius=put(np.array([t[3] for t in tips])), tau_max=put(tau),
+        stiffness=put(kp), q_lower=put(lower), q_upper=put(upper),
+        finger_joints=put(finger_joints),
         tip_body=tuple(t[1] for t in tips), name=name, finger_names=tuple(t[0] for t in tips),
         joint_names=joint_names, fingerprint=_remember(mj),
         finger_chains=tuple(tuple(int(k) for k in np.flatnonzero(row)) for row in finger_joints))
