@@ -37,7 +37,7 @@ import numpy as np
 
 from . import margins as margins_lib
 from .lp import HiGHS, LPStatus
-from .program import enumerate_signs, external_part, grasp_terms, program_rows, validity
+from .program import enumerate_signs, external_part, finite, grasp_terms, program_rows, validity
 from .types import LP, GraspProblem, pytree_dataclass
 
 T_CAP = 1e6
@@ -86,7 +86,9 @@ def capacity_lp(problem: GraspProblem, base, direction) -> tuple[LP, jax.Array, 
     A = jnp.concatenate([jnp.concatenate([gamma_part, t_part], axis=1), bounds])
     b = jnp.concatenate([rhs, jnp.array([0.0, T_CAP])])
     c = jnp.zeros(ng + 1).at[ng].set(-1.0)
-    return LP(c=c, A=A, b=b), validity(problem, full_rank), margins.friction_feasible
+    lp = LP(c=c, A=A, b=b)
+    feasible = margins.friction_feasible
+    return lp, validity(problem, full_rank) & (finite(lp) | ~feasible), feasible
 
 
 def solve_capacity(problem: GraspProblem, base, direction, solver=None, mask=None,

@@ -3,12 +3,20 @@
 A case is one JSON object (schema in the README, "Grasp-case files"). Every
 field is validated; unknown fields are refused. A mistake raises `CaseError`
 naming the field and what was expected; the CLI prints it on one line.
+
+Limits (`LIMITS` and the constants below), so that no accepted case can
+overflow float64 in LP (29) or make the LP too large to build: a case of at
+most MAX_CASE_BYTES nested at most MAX_JSON_DEPTH deep, no key twice in an
+object; every number of magnitude at most MAX_MAGNITUDE, and each quantity
+that must be positive at least MIN_POSITIVE; 3 to MAX_FACETS facets, at most
+MAX_CONTACTS contacts, MAX_JOINTS joints and MAX_VERTICES REWS vertices.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -18,6 +26,39 @@ from .types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFricti
                     chain_indices)
 
 UNIT_TOL = 1e-6  # |norm - 1| allowed for normals and tangents, and |t . n|
+
+MAX_CASE_BYTES = 64 * 2**20
+"""Largest case (a .json file or one .jsonl line): 64 MiB, twice a case of 16
+contacts on 128 joints with every dJ/dq entry written out."""
+
+MAX_JSON_DEPTH = 32
+"""Deepest nesting of arrays and objects (a case needs 7: contacts[c].jacobian_dq[a][k][l])."""
+
+MAX_MAGNITUDE = 1e9
+"""Largest |x| of any number of a case (SI units). Products of a few such
+numbers stay far from float64's 1.8e308 (an LP row multiplies about four)."""
+
+MIN_POSITIVE = 1e-9
+"""Smallest value of a quantity that must be > 0 (mu_s, mu_m, tau_max,
+stiffness, radius, load): its inverse enters the LP."""
+
+MAX_FACETS = 64
+"""Most sides of the linearised friction cone: 64 facets are within
+1 - cos(pi / 64) = 0.12 % of the circular cone, and the LP grows with them
+(a soft-finger LP of 8 contacts and 64 facets has 65,000 rows)."""
+
+MAX_CONTACTS = {"fpc": 16, "soft": 8}
+"""Most contacts: the soft finger's |phi| terms are exact by 2^nc sign copies of
+its rows (program.py), 256 copies at 8 contacts."""
+
+MAX_JOINTS = 128
+"""Most hand joints (dJ/dq has nq^2 entries per contact)."""
+
+MAX_VERTICES = 256
+"""Most REWS vertices."""
+
+MAX_FINGER = 1023
+"""Largest finger index."""
 
 TOP_FIELDS = {"name", "contact_model", "facets", "mu_s", "mu_m", "formulation", "nmu_friction",
               "p_max_object", "p_max_finger", "tau_max", "stiffness", "rews", "contacts"}
@@ -60,22 +101,41 @@ def _kind(value):
 def _number(value, field, *, positive=False, nonnegative=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise CaseError(field, f"expected a number, got {_kind(value)}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond float64
+        raise CaseError(field, f"expected a number of magnitude <= {MAX_MAGNITUDE:g}, "
+                        "got an integer too large for float64") from None
     if not math.isfinite(value):
         raise CaseError(field, f"expected a finite number, got {value}")
-    if positive and value <= 0:
-        raise CaseError(field, f"expected a number > 0, got {value:g}")
-    if nonnegative and value < 0:
-        raise CaseError(field, f"expected a number >= 0, got {value:g}")
+    _check_range(np.asarray(value), field, positive, nonnegative)
     return value
+
+
+def _check_range(arr, field, positive, nonnegative):
+    """The sign and the magnitude limits (MAX_MAGNITUDE, MIN_POSITIVE) of finite numbers."""
+    largest = float(np.max(np.abs(arr)))
+    what = "every entry" if arr.ndim else "a number"
+    if largest > MAX_MAGNITUDE:
+        raise CaseError(field, f"expected {what} of magnitude <= {MAX_MAGNITUDE:g} "
+                        f"(SI units), got {largest:.6g}")
+    smallest = float(np.min(arr))
+    if positive and smallest <= 0:
+        raise CaseError(field, f"expected {what} > 0, got {smallest:g}")
+    if positive and smallest < MIN_POSITIVE:
+        raise CaseError(field, f"expected {what} >= {MIN_POSITIVE:g} (a positive "
+                        f"quantity; SI units), got {smallest:.6g}")
+    if nonnegative and smallest < 0:
+        raise CaseError(field, f"expected {what} >= 0, got {smallest:g}")
 
 
 def _array(value, field, shape, *, positive=False, nonnegative=False):
     """A finite float array of the given shape (None in shape: any length >= 1)."""
     try:
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise CaseError(field, f"expected a numeric array of shape {_shape(shape)}") from None
+    except (TypeError, ValueError, OverflowError):  # also an integer beyond float64
+        raise CaseError(field, f"expected a numeric array of shape {_shape(shape)} "
+                        f"(numbers of magnitude <= {MAX_MAGNITUDE:g})") from None
     if arr.dtype == object or arr.ndim != len(shape) or any(
             s is not None and s != a for s, a in zip(shape, arr.shape)) or arr.size == 0:
         raise CaseError(field, f"expected shape {_shape(shape)}, got {_shape(arr.shape)}")
@@ -83,11 +143,15 @@ def _array(value, field, shape, *, positive=False, nonnegative=False):
         raise CaseError(field, "expected numbers, got a boolean")
     if not np.all(np.isfinite(arr)):
         raise CaseError(field, "expected finite numbers (no NaN or infinity)")
-    if positive and np.any(arr <= 0):
-        raise CaseError(field, f"expected every entry > 0, got min {arr.min():g}")
-    if nonnegative and np.any(arr < 0):
-        raise CaseError(field, f"expected every entry >= 0, got min {arr.min():g}")
+    _check_range(arr, field, positive, nonnegative)
     return arr
+
+
+def _short(value, limit: int = 40) -> str:
+    """repr(value), cut to `limit` characters (an integer of 400 digits)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**limit else \
+        f"an integer of {len(str(abs(value)))} digits"
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _has_bool(value):
@@ -129,6 +193,9 @@ def parse_rews(obj) -> np.ndarray:
         if not isinstance(vertices, list) or not vertices:
             raise CaseError("rews.vertices", "expected a non-empty array of 6-vectors "
                             "[fx, fy, fz, mx, my, mz]")
+        if len(vertices) > MAX_VERTICES:
+            raise CaseError("rews.vertices", f"expected at most {MAX_VERTICES} vertices, "
+                            f"got {len(vertices)}")
         return _array(vertices, "rews.vertices", (None, 6))
     if not obj:
         raise CaseError("rews", "empty REWS: give 'vertices' or 'load', 'gravity', 'cm_deviation'")
@@ -146,8 +213,9 @@ def _parse_contact(obj, index, model, nq_expected):
     required = {"finger", "position", "normal", "radius", "jacobian"}
     _check_fields(obj, path, CONTACT_FIELDS, required)
     finger = obj["finger"]
-    if isinstance(finger, bool) or not isinstance(finger, int) or finger < 0:
-        raise CaseError(f"{path}.finger", f"expected an integer >= 0, got {finger!r}")
+    if isinstance(finger, bool) or not isinstance(finger, int) or not 0 <= finger <= MAX_FINGER:
+        raise CaseError(f"{path}.finger", f"expected an integer from 0 to {MAX_FINGER}, got "
+                        f"{_short(finger)}")
     position = _array(obj["position"], f"{path}.position", (3,))
     normal = _unit(obj["normal"], f"{path}.normal", " pointing into the object")
     if obj.get("tangent") is None:
@@ -213,8 +281,9 @@ def parse_case(obj: Any) -> GraspProblem:
     formulation = _choice(obj, "formulation", Formulation, "uncertain")
     nmu = _choice(obj, "nmu_friction", NmuFriction, "equivalent")
     facets = obj.get("facets", 8)
-    if isinstance(facets, bool) or not isinstance(facets, int) or facets < 3:
-        raise CaseError("facets", f"expected an integer >= 3, got {facets!r}")
+    if isinstance(facets, bool) or not isinstance(facets, int) or not 3 <= facets <= MAX_FACETS:
+        raise CaseError("facets", f"expected an integer from 3 to {MAX_FACETS}, got "
+                        f"{_short(facets)}")
     mu_s = _number(obj["mu_s"], "mu_s", positive=True)
     if model is ContactModel.SOFT:
         if obj.get("mu_m") is None:
@@ -230,6 +299,8 @@ def parse_case(obj: Any) -> GraspProblem:
         p_max[name] = _number(obj.get(name, 0.0), name, nonnegative=True)
     tau_max = _array(obj["tau_max"], "tau_max", (None,), positive=True)
     nq = tau_max.shape[0]
+    if nq > MAX_JOINTS:
+        raise CaseError("tau_max", f"expected at most {MAX_JOINTS} joints, got {nq}")
     columns = _jacobian_columns(obj["contacts"])
     if columns is not None and columns != nq:
         raise CaseError("tau_max", f"expected {columns} values, one per joint "
@@ -241,6 +312,9 @@ def parse_case(obj: Any) -> GraspProblem:
     contact_list = obj["contacts"]
     if not isinstance(contact_list, list) or not contact_list:
         raise CaseError("contacts", "expected a non-empty array of contacts")
+    if len(contact_list) > MAX_CONTACTS[model.value]:
+        raise CaseError("contacts", f"expected at most {MAX_CONTACTS[model.value]} "
+                        f"{model.value} contacts, got {len(contact_list)}")
     parsed = [_parse_contact(c, i, model, nq) for i, c in enumerate(contact_list)]
     finger, position, normal, tangent, curvature, jacobian, jacobian_dq = (
         np.array(x) for x in zip(*parsed))
@@ -285,14 +359,51 @@ def load_case(path) -> GraspProblem:
     return parse_case(decode(text))
 
 
+_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def json_depth(text: str) -> int:
+    """The deepest nesting of arrays and objects in JSON text (strings skipped)."""
+    brackets = _STRINGS.sub("", text)
+    steps = np.frombuffer(brackets.encode("utf-8", "replace"), np.uint8)
+    change = ((steps == ord("[")) | (steps == ord("{"))).astype(np.int64) - (
+        (steps == ord("]")) | (steps == ord("}")))
+    return int(np.max(np.cumsum(change), initial=0))
+
+
+def _unique_keys(pairs):
+    seen = set()
+    for key, _ in pairs:
+        if key in seen:
+            raise CaseError(key, "the field appears twice in one object")
+        seen.add(key)
+    return dict(pairs)
+
+
 def decode(text: str):
-    """json.loads that refuses NaN/Infinity tokens (not JSON) with a CaseError."""
+    """json.loads of one case, within the limits (module docstring): at most
+    MAX_CASE_BYTES and MAX_JSON_DEPTH, no NaN/Infinity tokens (not JSON), no
+    key twice in an object; a CaseError otherwise."""
+    size = len(text.encode("utf-8", "replace")) if len(text) * 4 > MAX_CASE_BYTES else len(text)
+    if size > MAX_CASE_BYTES:
+        raise CaseError("(json)", f"{size} bytes; a case may have at most {MAX_CASE_BYTES}")
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise CaseError("(json)", f"nested {depth} deep; a case may nest arrays and objects "
+                        f"at most {MAX_JSON_DEPTH} deep")
+
     def reject(token):
         raise CaseError("(json)", f"{token} is not a JSON number")
     try:
-        return json.loads(text, parse_constant=reject)
+        return json.loads(text, parse_constant=reject, object_pairs_hook=_unique_keys)
+    except CaseError:
+        raise
     except json.JSONDecodeError as e:
-        raise CaseError("(json)", f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+        hint = " (a comment line starts with #)" if text.lstrip().startswith("//") else ""
+        raise CaseError("(json)", f"not valid JSON: {e.msg} at line {e.lineno} column "
+                        f"{e.colno}{hint}") from None
+    except (ValueError, RecursionError, MemoryError) as e:  # e.g. an integer of 5000 digits
+        raise CaseError("(json)", f"cannot be read: {str(e)[:120] or type(e).__name__}") from None
 
 
 def problem_to_case(problem: GraspProblem, name: str | None = None) -> dict:

@@ -53,30 +53,65 @@ class InputError(ValueError):
 
 
 def _cases(path) -> list:
-    """(label, line number or None, text) for each case in a .json or .jsonl file.
+    """(label, line number or None, text or CaseError) for each case in a .json
+    or .jsonl file.
 
-    Raises InputError where the file is missing, a directory, unreadable or
-    not UTF-8, and for a .jsonl file with no case (blank lines are skipped).
+    A .jsonl file is read line by line: a line that is not UTF-8 or longer
+    than `case.MAX_CASE_BYTES` is a CaseError of its own, and the other lines
+    are read. Blank lines and lines whose first non-blank character is "#"
+    (comments) are skipped. Raises InputError where the file is missing, a
+    directory or unreadable, where a .json file is not UTF-8 or too large, and
+    for a .jsonl file with no case.
     """
+    from .case import MAX_CASE_BYTES, CaseError
+
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
     if os.path.isdir(path):
         raise InputError(f"{path}: is a directory; expected a .json case file or a .jsonl "
                          "file of cases")
     try:
-        with open(path, encoding="utf-8") as f:
-            text = f.read()
-    except UnicodeDecodeError as e:
-        raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
+        if not path.endswith(".jsonl"):
+            if os.path.getsize(path) > MAX_CASE_BYTES:
+                raise InputError(f"{path}: {os.path.getsize(path)} bytes; a case may have at "
+                                 f"most {MAX_CASE_BYTES}")
+            with open(path, "rb") as f:
+                data = f.read()
+            try:
+                return [(path, None, data.decode("utf-8"))]
+            except UnicodeDecodeError as e:
+                raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
+        cases = []
+        with open(path, "rb") as f:
+            for number, raw in enumerate(f, start=1):
+                label = f"{path} line {number}"
+                if len(raw) > MAX_CASE_BYTES:
+                    cases.append((label, number, CaseError(
+                        "(json)", f"{len(raw)} bytes; a case may have at most {MAX_CASE_BYTES}")))
+                    continue
+                try:
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError as e:
+                    cases.append((label, number, CaseError(
+                        "(json)", f"not UTF-8 text (byte {e.start} of the line)")))
+                    continue
+                stripped = line.strip()
+                if stripped and not stripped.startswith("#"):
+                    cases.append((label, number, line))
     except OSError as e:
         raise InputError(f"{path}: {e.strerror}") from None
-    if not path.endswith(".jsonl"):
-        return [(path, None, text)]
-    cases = [(f"{path} line {number}", number, line)
-             for number, line in enumerate(text.splitlines(), start=1) if line.strip()]
     if not cases:
         raise InputError(f"{path}: no cases (expected one JSON case per line)")
     return cases
+
+
+def _parse(text):
+    """The GraspProblem of a case's text, or the CaseError of `_cases` or of parsing."""
+    from .case import CaseError, decode, parse_case
+
+    if isinstance(text, CaseError):
+        raise text
+    return parse_case(decode(text))
 
 
 def _invalid_record(path, line, message) -> dict:
@@ -156,13 +191,22 @@ def _usage_errors(command):
 
 def solve_records(problems, solver, sensitivities=False):
     """Solve a list of GraspProblems of any shapes, a grasp-family chunk at a
-    time (`family.solve_many`: one compiled program per family); yields
+    time (`family.solve_chunk`: one compiled program per family); yields
     (indices, records) per chunk as soon as it is solved, each record with a
     "sensitivity" entry if `sensitivities` (from the solve's own x*, y*:
-    `sensitivity.sensitivity_at`, no second LP solve)."""
-    from .family import solve_many
+    `sensitivity.sensitivity_at`, no second LP solve). A chunk whose solve
+    raises (a defect, never expected) gets invalid_input records that say
+    so, and the other chunks are solved."""
+    from .family import groups, solve_chunk
 
-    for indices, solutions in solve_many(problems, solver, sensitivities=sensitivities):
+    for family, indices in groups(problems):
+        try:
+            solutions = solve_chunk(problems, family, indices, solver,
+                                    sensitivities=sensitivities)
+        except Exception as e:  # noqa: BLE001 - one chunk never loses the others
+            message = f"could not be solved ({type(e).__name__}: {str(e)[:200]})"
+            yield indices, [{"status": "invalid_input", "error": message}] * len(indices)
+            continue
         records = []
         for item in solutions:
             solution, sens = item if sensitivities else (item, None)
@@ -184,7 +228,7 @@ def solve_all(problems, solver, sensitivities=False) -> list:
 
 @_usage_errors
 def cmd_solve(args) -> int:
-    from .case import CaseError, decode, parse_case
+    from .case import CaseError
 
     solver = _solver(args.solver)
     try:
@@ -195,11 +239,11 @@ def cmd_solve(args) -> int:
     entries = []  # (label, line, problem or error message)
     for label, line, text in cases:
         try:
-            entries.append((label, line, parse_case(decode(text))))
+            entries.append((label, line, _parse(text)))
         except CaseError as e:
             entries.append((label, line, f"{label}: {e}"))
     valid = [i for i, e in enumerate(entries) if not isinstance(e[2], str)]
-    records, printed = {}, 0
+    records, printed, failed = {}, 0, 0
 
     def flush():
         # Input order: each record is printed once every line before it is.
@@ -207,6 +251,8 @@ def cmd_solve(args) -> int:
         while printed < len(entries) and (isinstance(entries[printed][2], str)
                                           or printed in records):
             label, line, item = entries[printed]
+            if not isinstance(item, str) and "error" in records[printed]:
+                item = f"{label}: {records.pop(printed)['error']}"  # its chunk failed
             if isinstance(item, str):
                 if args.json:
                     print(json.dumps(_invalid_record(args.case, line, item)))
@@ -224,8 +270,9 @@ def cmd_solve(args) -> int:
     for indices, chunk in solve_records([entries[i][2] for i in valid], solver,
                                         sensitivities=args.sensitivity):
         records.update((valid[i], record) for i, record in zip(indices, chunk))
+        failed += sum("error" in record for record in chunk)
         flush()
-    return 1 if len(valid) < len(entries) else 0
+    return 1 if failed or len(valid) < len(entries) else 0
 
 
 def cmd_table2(args) -> int:
@@ -725,7 +772,7 @@ def cmd_capacity(args) -> int:
     import numpy as np
 
     from . import capacity
-    from .case import CaseError, decode, parse_case
+    from .case import CaseError
 
     chosen = [k for k in ("load", "cm_box", "force") if getattr(args, k)]
     if len(chosen) != 1:
@@ -748,7 +795,7 @@ def cmd_capacity(args) -> int:
     bad = 0
     for label, line, text in cases:
         try:
-            problem = parse_case(decode(text))
+            problem = _parse(text)
         except CaseError as e:
             bad += 1
             if args.json:
@@ -764,9 +811,19 @@ def cmd_capacity(args) -> int:
             base, direction = capacity.cm_directions(rews, box)
         else:
             base, direction = capacity.force_directions(rews, force)
-        # Only an extra force can support t > 0 but not the case's REWS (capacity docstring).
-        result = capacity.solve_capacity(problem, base, direction, solver=solver,
-                                         check_base=kind == "force")
+        try:
+            # Only an extra force can support t > 0 but not the case's REWS (capacity docstring).
+            result = capacity.solve_capacity(problem, base, direction, solver=solver,
+                                             check_base=kind == "force")
+        except Exception as e:  # noqa: BLE001 - a defect; one case never loses the others
+            bad += 1
+            message = f"{label}: could not be solved ({type(e).__name__}: {str(e)[:200]})"
+            if args.json:
+                print(json.dumps({**_invalid_record(args.case, line, message),
+                                  "kind": kind, "t": None}))
+            else:
+                print(f"error: {message}", file=sys.stderr)
+            continue
         status = capacity.CapacityStatus(int(result.status))
         t = None if np.isnan(result.t) else float(result.t)
         record = {"case": args.case, "line": line, "kind": kind, "status": status.label, "t": t,

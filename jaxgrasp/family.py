@@ -205,24 +205,32 @@ def solve_many(problems: Sequence[GraspProblem], solver=None, *, lanes: int = LA
     chunk of a family runs the same compiled programs, whatever its grasps'
     joint and vertex counts, formulations and n_mu options.
     """
+    for family, members in groups(problems, lanes):
+        yield members, solve_chunk(problems, family, members, solver, lanes=lanes,
+                                   sensitivities=sensitivities)
+
+
+def solve_chunk(problems: Sequence[GraspProblem], family: Family, members: Sequence[int],
+                solver=None, *, lanes: int = LANES, sensitivities: bool = False) -> list:
+    """The unbatched solutions (`solve_many`) of problems[i] for i in `members`,
+    at most `lanes` grasps of `family`, solved as one padded batch."""
     from .sensitivity import sensitivity_at_batch
     from .solve import solve
 
-    for family, members in groups(problems, lanes):
-        padded = [pad(problems[i], family) for i in members]
-        active = np.arange(lanes) < len(padded)
-        batch = stack(padded + [padded[0]] * (lanes - len(padded)))
-        solution = solve(batch, solver=solver, lanes=active)
+    padded = [pad(problems[i], family) for i in members]
+    active = np.arange(lanes) < len(padded)
+    batch = stack(padded + [padded[0]] * (lanes - len(padded)))
+    solution = solve(batch, solver=solver, lanes=active)
+    if sensitivities:
+        sens = sensitivity_at_batch(batch, solution.lp.x, solution.lp.y,
+                                    jnp.asarray(solution.status))
+        sens = jax.tree_util.tree_map(np.asarray, sens)
+    host = jax.tree_util.tree_map(np.asarray, solution)
+    out = []
+    for k, i in enumerate(members):
+        one = unpad_solution(host[k], problems[i], family)
         if sensitivities:
-            sens = sensitivity_at_batch(batch, solution.lp.x, solution.lp.y,
-                                        jnp.asarray(solution.status))
-            sens = jax.tree_util.tree_map(np.asarray, sens)
-        host = jax.tree_util.tree_map(np.asarray, solution)
-        out = []
-        for k, i in enumerate(members):
-            one = unpad_solution(host[k], problems[i], family)
-            if sensitivities:
-                one = (one, unpad_sensitivity(
-                    jax.tree_util.tree_map(lambda a: a[k], sens), problems[i]))
-            out.append(one)
-        yield members, out
+            one = (one, unpad_sensitivity(
+                jax.tree_util.tree_map(lambda a: a[k], sens), problems[i]))
+        out.append(one)
+    return out

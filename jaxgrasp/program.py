@@ -275,6 +275,14 @@ def validity(problem: GraspProblem, full_rank):
     return full_rank & finite & nonnegative & radius_ok & jnp.all(problem.tau_max > 0)
 
 
+def finite(lp: LP):
+    """Whether the LP's data are finite: finite inputs can still overflow float64
+    on the way (a huge margin), and such an LP is reported as invalid input,
+    not solved (unless it is friction-infeasible, mu_eq <= 0, and not solved
+    anyway: its cone rows hold 1 / mu_eq)."""
+    return jnp.all(jnp.isfinite(lp.A)) & jnp.all(jnp.isfinite(lp.b))
+
+
 def grasp_terms(problem: GraspProblem):
     """G+, E and the rank flag of the problem's contacts (one factorisation of G)."""
     G = grasp.grasp_matrix(problem.contacts.position, problem.contacts.normal, problem.model)
@@ -295,7 +303,7 @@ def build_program(problem: GraspProblem) -> GraspProgram:
         null_basis=E,
         external_wrenches=external.reshape(-1, nc, r),
         margins=margins,
-        valid=validity(problem, full_rank),
+        valid=validity(problem, full_rank) & (finite(lp) | ~margins.friction_feasible),
         friction_feasible=margins.friction_feasible,
         num_rows=lp.A.shape[0],
     )

@@ -10,6 +10,7 @@ assigns each grasp its Status.
 from __future__ import annotations
 
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +21,7 @@ from . import margins as margins_lib
 from . import programs
 from .lp import HiGHS, LPSolution, LPStatus
 from .program import GraspProgram, build_program
-from .types import LP, Array, GraspProblem, Status, pytree_dataclass
+from .types import LP, Array, GraspProblem, Status, pytree_dataclass, static_field
 
 # Traced once per shape and kept on disk while the program cache is on (programs.py).
 _build_one = programs.cached("build_program")(build_program)
@@ -220,6 +221,7 @@ class GraspSolution:
     margins: margins_lib.Margins
     lp: LPSolution
     num_rows: Array
+    solver: str = static_field(default="highs")  # the LP solver that ran (`status_message`)
 
     @property
     def batched(self) -> bool:
@@ -255,7 +257,7 @@ class GraspSolution:
         m = self.margins
         return {
             "status": status.label,
-            "message": status.message,
+            "message": status_message(status, self.solver),
             "rho": float(out.rho) + 0.0 if solved else None,  # + 0.0: never "-0.0"
             "violation": None if np.isnan(self.violation) else float(self.violation),
             "gamma": arr(out.gamma),
@@ -276,6 +278,15 @@ class GraspSolution:
         }
 
 
+def status_message(status: Status, solver: str = "highs") -> str:
+    """`Status.message`, with not_converged's advice for the LP solver that ran
+    (`solver`: its name): HiGHS has no iteration limit to raise."""
+    if status is not Status.NOT_CONVERGED or solver != "highs":
+        return status.message
+    return ("HiGHS stopped without an optimum (numerical trouble): the LP's data may "
+            "span too many orders of magnitude; check the case's units (SI) and values.")
+
+
 class _StepClock:
     """Seconds per step of `solve` into a dict, each step ended by
     `block_until_ready` (so that device work is charged to the step that
@@ -291,6 +302,28 @@ class _StepClock:
         now = time.perf_counter()
         self.seconds[name] = self.seconds.get(name, 0.0) + now - self.last
         self.last = now
+
+
+_precision = {"warned": False}
+
+
+def warn_if_float32(solver=None) -> bool:
+    """Warn once per process where jaxgrasp would compute in float32 unasked:
+    JAX's x64 mode is off (then every array, and so every LP, is float32,
+    whatever the solver) and the solver was not asked for float32
+    (`dtype="float32"`). Returns whether it warned now."""
+    if jax.config.jax_enable_x64 or _precision["warned"]:
+        return False
+    if str(getattr(solver, "dtype", None) or "") == "float32":
+        return False
+    _precision["warned"] = True
+    warnings.warn(
+        "jaxgrasp is computing in float32 because JAX's x64 mode is off: LP (29) is then "
+        "built and solved to about 1e-6, and a status near rho* = 1 can flip. Run "
+        "jax.config.update('jax_enable_x64', True) at the start of the program for "
+        "float64 (the reference precision); to use float32 on purpose, pass a float32 "
+        "solver (e.g. jaxgrasp.PDHG(dtype='float32')).", RuntimeWarning, stacklevel=3)
+    return True
 
 
 def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None" = None,
@@ -309,7 +342,11 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
       "solve", "phase 1", "readout", "status"), for benchmarks: every step
       then waits for the device, which costs the overlap of host and device.
     Returns a GraspSolution with a Status per grasp.
+
+    Precision: float64 is the reference; with JAX's x64 mode off and no
+    float32 solver asked for, the first call warns (`warn_if_float32`).
     """
+    warn_if_float32(solver)
     clock = _StepClock(step_seconds)
     solver = HiGHS() if solver is None else solver
     batched = np.ndim(problem.rews) == 3
@@ -324,6 +361,7 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     if warm_start is not None:
         start = {"x0": np.nan_to_num(np.asarray(warm_start.lp.x)),
                  "y0": np.nan_to_num(np.asarray(warm_start.lp.y))}
+    chosen = solver.choose(program.lp) if hasattr(solver, "choose") else solver
     lp_solution = solver.solve(program.lp, mask=mask, **start)
     clock.step("solve", lp_solution)
     lp_status = np.asarray(lp_solution.status)
@@ -346,4 +384,5 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     return GraspSolution(status=status if batched else status.reshape(()),
                          violation=violation if batched else violation.reshape(()),
                          readout=readout, margins=program.margins, lp=lp_solution,
-                         num_rows=np.full(np.shape(status), program.num_rows))
+                         num_rows=np.full(np.shape(status), program.num_rows),
+                         solver=getattr(chosen, "name", type(chosen).__name__.lower()))

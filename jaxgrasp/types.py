@@ -100,8 +100,9 @@ _STATUS_MESSAGES = {
     "its (shifted) friction cone for every REWS vertex (or mu_eq <= 0): the "
     "uncertainty is too large for these contacts; move the contacts or reduce "
     "P_max / the CM box.",
-    Status.INVALID_INPUT: "the contact set cannot be analysed: its grasp matrix "
-    "is rank-deficient or it has no internal forces; add or move contacts.",
+    Status.INVALID_INPUT: "the grasp cannot be analysed: its grasp matrix is "
+    "rank-deficient or it has no internal forces (add or move contacts), or its "
+    "data are not finite or overflow float64 in LP (29) (check the units: SI).",
     Status.NOT_CONVERGED: "the LP solver stopped before its tolerance; raise "
     "max_iters or use the HiGHS reference solver.",
     Status.UNREACHABLE: "inverse kinematics could not put the fingertips on the "

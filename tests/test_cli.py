@@ -184,23 +184,25 @@ def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
 def test_solve_streams_each_family_chunk_and_keeps_them_on_a_crash(tmp_path, capsys,
                                                                    monkeypatch):
     """Records come out, in input order, as each family chunk is solved: when
-    the second chunk crashes, the lines of the first (and the bad line
-    between them) are already out."""
+    the run is interrupted in the second chunk (Ctrl-C, here simulated), the
+    lines of the first (and the bad line between them) are already out."""
     from jaxgrasp import family
 
     lines = (CASES / "table2_all.jsonl").read_text().splitlines()
     # FPC (lines 1-2), a bad line, then soft (lines 4-5): two families.
     path = tmp_path / "two_families.jsonl"
     path.write_text("\n".join([lines[0], lines[1], "[1]", lines[2], lines[3]]) + "\n")
-    solve_many = family.solve_many
+    solve_chunk = family.solve_chunk
+    calls = []
 
-    def crashing(problems, solver=None, **options):
-        chunks = solve_many(problems, solver, **options)
-        yield next(chunks)
-        raise RuntimeError("crashed in the second chunk")
+    def interrupted(*args, **options):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("interrupted in the second chunk")
+        return solve_chunk(*args, **options)
 
-    monkeypatch.setattr(family, "solve_many", crashing)
-    with pytest.raises(RuntimeError, match="second chunk"):
+    monkeypatch.setattr(family, "solve_chunk", interrupted)
+    with pytest.raises(KeyboardInterrupt, match="second chunk"):
         main(["solve", str(path), "--json"])
     records = [json.loads(r) for r in capsys.readouterr().out.splitlines()]
     assert [r["line"] for r in records] == [1, 2, 3]

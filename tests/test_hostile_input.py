@@ -1,0 +1,170 @@
+"""Hostile input through `jaxgrasp solve` and `capacity`: seeded mutations of
+valid cases (hostile_cases.py), each as a .jsonl line between good lines and
+some as a single file. No exception may leave the command; each line gets one
+record; a good line's record is its record alone; a mutated line is
+invalid_input naming a field, or, where the mutation left a valid case, the
+status and rho* of the independent numpy + scipy reference.
+
+JAXGRASP_FUZZ_MUTATIONS (default 160) and JAXGRASP_FUZZ_SEED (default 0) run
+a longer or another seeded run.
+"""
+
+import contextlib
+import io
+import json
+import os
+import pathlib
+import sys
+import traceback
+
+import pytest
+
+from jaxgrasp.cli import main
+
+import hostile_cases
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+import numpy_reference  # noqa: E402 (numpy + scipy only)
+
+COUNT = int(os.environ.get("JAXGRASP_FUZZ_MUTATIONS", "160"))
+SEED = int(os.environ.get("JAXGRASP_FUZZ_SEED", "0"))
+GOOD_EVERY = 8  # a good line after every GOOD_EVERY mutated ones
+SINGLE_FILES = 24  # mutations also run as a .json file of their own
+BASES = ["table2_fpc_uncertain.json", "table2_soft_uncertain.json", "table2_fpc_conventional.json"]
+SOLVED = {"graspable", "cannot_grasp", "friction_infeasible"}
+
+
+def run(argv):
+    """(exit status, stdout, stderr) of the command; fails the test on any exception."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as e:  # argparse
+            code = e.code
+        except BaseException:  # noqa: BLE001 - a traceback is the failure looked for
+            pytest.fail(f"{argv}: traceback\n{traceback.format_exc()}")
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def hostile(tmp_path_factory):
+    """The bases, the mutations and a .jsonl file of both (good lines between)."""
+    folder = tmp_path_factory.mktemp("hostile")
+    bases = [json.loads((ROOT / "configs" / "cases" / name).read_text()) for name in BASES]
+    items = list(hostile_cases.mutations(bases, COUNT, SEED))
+    lines, kinds = [], []  # kinds[i]: None for a good line (base index in good)
+    good = {}
+    for i, (kind, text) in enumerate(items):
+        if i % GOOD_EVERY == 0:
+            base = (i // GOOD_EVERY) % len(bases)
+            good[len(lines)] = base
+            lines.append(json.dumps(bases[base]).encode())
+            kinds.append(None)
+        lines.append(text)
+        kinds.append(kind)
+    path = folder / "hostile.jsonl"
+    path.write_bytes(b"\n".join(lines) + b"\n")
+    alone = {}
+    for b, base in enumerate(bases):
+        single = folder / f"base{b}.json"
+        single.write_text(json.dumps(base))
+        code, out, _ = run(["solve", str(single), "--json"])
+        assert code == 0
+        alone[b] = json.loads(out)
+    return path, lines, kinds, good, alone, items, folder
+
+
+def strip(record):
+    return {k: v for k, v in record.items() if k not in ("case", "line")}
+
+
+def check_mutated(record, text, kind):
+    """invalid_input naming a field, or the reference's status and rho*."""
+    if record["status"] == "invalid_input" and "error" in record:
+        assert "field '" in record["error"] or "not UTF-8" in record["error"], (kind, record)
+        return False
+    case = json.loads(text)  # accepted, so it is JSON
+    ref = numpy_reference.reference(case)
+    assert record["status"] in SOLVED | {"invalid_input"}, (kind, record["status"], record)
+    assert record["status"] == ref["status"], (kind, record["status"], ref)
+    if ref["rho"] is not None:
+        assert record["rho"] == pytest.approx(ref["rho"], rel=1e-6, abs=1e-9), kind
+    return True
+
+
+def test_every_line_of_a_hostile_jsonl_gets_its_own_record(hostile):
+    path, lines, kinds, good, alone, _, _ = hostile
+    code, out, err = run(["solve", str(path), "--json"])
+    records = [json.loads(line) for line in out.splitlines()]
+    assert [r["line"] for r in records] == list(range(1, len(lines) + 1)), err[-2000:]
+    accepted = 0
+    for i, (record, kind) in enumerate(zip(records, kinds)):
+        if kind is None:
+            assert strip(record) == strip(alone[good[i]]), i
+        else:
+            accepted += check_mutated(record, lines[i], kind)
+    rejected = len(lines) - len(good) - accepted
+    assert code == (1 if rejected else 0)
+    assert rejected >= COUNT // 2  # the mutations are mostly hostile
+    assert "Warning" not in err and "Traceback" not in err
+
+
+def test_capacity_reads_a_hostile_jsonl_line_by_line(hostile):
+    path, lines, kinds, good, _, _, folder = hostile
+    alone = {}
+    for b in set(good.values()):
+        code, out, _ = run(["capacity", str(folder / f"base{b}.json"), "--load", "--json"])
+        assert code == 0
+        alone[b] = json.loads(out)
+    code, out, err = run(["capacity", str(path), "--load", "--json"])
+    records = [json.loads(line) for line in out.splitlines()]
+    assert [r["line"] for r in records] == list(range(1, len(lines) + 1)), err[-2000:]
+    for i, (record, kind) in enumerate(zip(records, kinds)):
+        if kind is None:
+            assert strip(record) == strip(alone[good[i]]), i
+        elif record["status"] == "invalid_input" and "error" in record:
+            assert "field '" in record["error"] or "not UTF-8" in record["error"], (kind, record)
+        else:
+            assert record["status"] in ("optimal", "unbounded", "infeasible_at_zero",
+                                        "friction_infeasible", "invalid_input"), (kind, record)
+    assert code == 1 and "Traceback" not in err
+
+
+def test_a_hostile_single_file_exits_1_with_one_error_line(hostile):
+    _, _, _, _, _, items, folder = hostile
+    for k, (kind, text) in enumerate(items[:SINGLE_FILES]):
+        single = folder / f"single{k}.json"
+        single.write_bytes(text)
+        code, out, err = run(["solve", str(single)])
+        if code == 0:  # still a valid case: solved, as the reference says
+            assert "status:" in out, kind
+            continue
+        assert code == 1, (kind, code, err)
+        assert out == "" and err.startswith("error: ") and len(err.splitlines()) == 1, (kind, err)
+
+
+def test_a_chunk_that_fails_loses_only_its_own_lines(hostile, monkeypatch):
+    """A defect in one grasp family's solve (simulated) gives its lines
+    invalid_input records that say so; the other families' lines are solved."""
+    from jaxgrasp import family
+
+    _, _, _, _, alone, _, folder = hostile
+    bases = [json.loads((folder / f"base{b}.json").read_text()) for b in range(len(BASES))]
+    path = folder / "two_families.jsonl"
+    path.write_text("\n".join(json.dumps(b) for b in bases) + "\n")
+    solve_chunk = family.solve_chunk
+
+    def failing(problems, fam, members, *args, **kwargs):
+        if fam.model.value == "soft":
+            raise RuntimeError("simulated defect")
+        return solve_chunk(problems, fam, members, *args, **kwargs)
+
+    monkeypatch.setattr(family, "solve_chunk", failing)
+    code, out, _ = run(["solve", str(path), "--json"])
+    records = [json.loads(line) for line in out.splitlines()]
+    assert code == 1 and [r["line"] for r in records] == [1, 2, 3]
+    assert strip(records[0]) == strip(alone[0]) and strip(records[2]) == strip(alone[2])
+    assert records[1]["status"] == "invalid_input"
+    assert "could not be solved (RuntimeError: simulated defect)" in records[1]["error"]
