@@ -471,6 +471,27 @@ def _sampled_candidates(args, command: str, *counts):
 
 
 SIMULATE_PREFIXES = ("simulate", "sim_")
+DISPLAY_ONLY = ("top", "sample")
+"""Options that only change what a finished sweep prints or draws (rank's
+--top, search's --sample): a rerun with another value re-renders the run."""
+
+
+def sweep_config(resolved: dict) -> dict:
+    """The options that decide a sweep's rows (its manifest's config hash): the
+    resolved options without the display-only ones and the simulated check,
+    which runs after the sweep."""
+    return {k: v for k, v in resolved.items()
+            if not k.startswith(SIMULATE_PREFIXES) and k not in DISPLAY_ONLY}
+
+
+def default_out(parser, args) -> str:
+    """fig6's default output folder: runs/fig6-<first 8 hex digits of the hash of
+    its options>, so that runs of other options never share a folder."""
+    from . import config as config_lib
+    from .sweep import config_hash
+
+    digest = config_hash(sweep_config(config_lib.resolved(parser, args, args.command)))
+    return os.path.join("runs", f"{args.command}-{digest[:8]}")
 
 
 def _simulate_options(p):
@@ -528,8 +549,7 @@ def _sweep(args, items, work, label: str, results_name: str):
     resolved = config_lib.resolved(args.parser, args, args.command)
     if args.restart:
         sweep.discard(out, (results_name,))
-    # The simulated check runs after the sweep: its options do not change the sweep's work.
-    hashed = {k: v for k, v in resolved.items() if not k.startswith(SIMULATE_PREFIXES)}
+    hashed = sweep_config(resolved)
     try:
         run = sweep.run(hashed, items, work, out, args.chunk_size, quiet=args.quiet,
                         label=label, results_name=results_name)
@@ -870,7 +890,8 @@ def _run_options(p, chunk_size: int, out: str | None, out_help: str):
     p.add_argument("--config", help="a TOML or YAML file of this command's options "
                    "(e.g. configs/fig6.toml, configs/rank.yaml, configs/search.toml; options "
                    "given here override it)")
-    p.add_argument("--out", default=out, help=out_help + ("" if out else " (required)"))
+    p.add_argument("--out", default=out, help=out_help + (
+        "" if out or "default:" in out_help else " (required)"))
     p.add_argument("--solver", default="auto", help="auto (default: on a GPU the fused IPM "
                    "kernel, else the batched IPM for FPC LPs and HiGHS for soft-finger ones: "
                    "the fastest exact choice in experiments/bench_pipeline.py), highs, pdhg, "
@@ -964,7 +985,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True,
                    help="output folder (fig7.json, fig7.png; experiments/fig7_mjx.py writes "
-                   "the committed experiments/results/fig7)")
+                   "the committed experiments/results/fig7) (required)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("capacity", help="largest REWS scale t with rho <= 1 (one LP per case)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases")
@@ -979,8 +1000,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--p-max", default="0,1,2,3", help="P_max values [mm] (default 0,1,2,3)")
     p.add_argument("--cm-max", type=float, default=20.0, help="largest CM deviation [mm]")
     p.add_argument("--cm-points", type=int, default=201, help="CM-deviation points per curve")
-    _run_options(p, 4096, "experiments/results/fig6",
-                 "output folder (fig6.csv/json/png, config.toml; the run's manifest and chunks)")
+    _run_options(p, 4096, None, "output folder (fig6.csv/json/png, config.toml; the run's "
+                 "manifest and chunks; default: runs/fig6-HASH, HASH the first 8 hex digits "
+                 "of the options' hash, so that other options never share a folder)")
     p.set_defaults(func=cmd_fig6, parser=p)
     return parser
 
@@ -996,6 +1018,8 @@ def main(argv=None) -> int:
         except config.ConfigError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        if args.out is None and args.command == "fig6":
+            args.out = default_out(args.parser, args)
         if args.out is None:
             print("error: --out: expected an output folder (the option, or `out` in --config)",
                   file=sys.stderr)

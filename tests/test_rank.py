@@ -81,8 +81,14 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
                                                             + sim["counts"]["B"]) / 2
     summary = json.loads((tmp_path / "rank_summary.json").read_text())
     assert summary["simulation"]["simulated"] == 2
-    # Changing only the simulation options resumes the same sweep (no --restart needed).
-    assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "128",
+    # Changing only the simulation options and the display-only --top re-renders the
+    # finished sweep: nothing is computed again, no --restart needed.
+    capsys.readouterr()
+    assert main(["rank", "--n", "256", "--seed", "0", "--top", "5", "--chunk-size", "128",
                  "--out", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert "2 of 2 chunks were already done" in captured.err
+    assert "top 5 by rho*" in captured.out
     again = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert all(r.get("simulation") is None for r in again)
+    assert [r["index"] for r in again] == [r["index"] for r in records]

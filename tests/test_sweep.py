@@ -2,6 +2,7 @@
 
 import json
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -116,6 +117,46 @@ def test_interrupted_fig6_command_resumes_to_the_uninterrupted_result(tmp_path, 
     assert "holds a run of another config" in capsys.readouterr().err
     assert main([*argv[:-1], "3", "--out", str(tmp_path / "cut"), "--restart"]) == 0
     assert len(list((tmp_path / "cut" / "chunks").glob("*.jsonl"))) == 4
+    # Without --out, each config gets a folder of its own (runs/fig6-HASH): no refusal,
+    # and the same config resumes its own run.
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 0 and main([*argv[:-1], "3"]) == 0
+    folders = sorted((tmp_path / "runs").glob("fig6-*"))
+    assert len(folders) == 2 and all((f / "fig6.csv").exists() for f in folders)
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "6 of 6 chunks were already done" in capsys.readouterr().err
+    assert (tmp_path / "whole" / "fig6.csv").read_text() in [
+        (f / "fig6.csv").read_text() for f in folders]
+
+
+def test_help_names_every_default_output_folder(capsys):
+    from jaxgrasp.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["fig6", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default: runs/fig6-HASH" in text
+    for command in ("candidates", "rank", "search", "simulate"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert "(required)" in text, command
+
+
+def test_the_demo_writes_only_untracked_files():
+    """make demo's Fig. 6 goes to demo/fig6 (configs/fig6.toml), which git
+    ignores: a demo run never rewrites the committed experiments/results."""
+    import subprocess
+
+    from jaxgrasp import config
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    out = config.read(root / "configs" / "fig6.toml")["out"]
+    assert out == "demo/fig6"
+    for name in ("fig6.csv", "fig6.json", "fig6.png", "manifest.json"):
+        check = subprocess.run(["git", "check-ignore", "-q", f"{out}/{name}"], cwd=root)
+        assert check.returncode == 0, name
 
 
 def test_a_corrupted_chunk_is_recomputed(tmp_path):
