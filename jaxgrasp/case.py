@@ -9,7 +9,8 @@ overflow float64 in LP (29) or make the LP too large to build: a case of at
 most MAX_CASE_BYTES nested at most MAX_JSON_DEPTH deep, no key twice in an
 object; every number of magnitude at most MAX_MAGNITUDE, and each quantity
 that must be positive at least MIN_POSITIVE; 3 to MAX_FACETS facets, at most
-MAX_CONTACTS contacts, MAX_JOINTS joints and MAX_VERTICES REWS vertices.
+MAX_CONTACTS contacts, MAX_JOINTS joints, MAX_VERTICES REWS vertices and an
+LP of at most MAX_LP_ROWS rows.
 """
 
 from __future__ import annotations
@@ -44,8 +45,14 @@ stiffness, radius, load): its inverse enters the LP."""
 
 MAX_FACETS = 64
 """Most sides of the linearised friction cone: 64 facets are within
-1 - cos(pi / 64) = 0.12 % of the circular cone, and the LP grows with them
-(a soft-finger LP of 8 contacts and 64 facets has 65,000 rows)."""
+1 - cos(pi / 64) = 0.12 % of the circular cone, and the LP grows with them."""
+
+MAX_LP_ROWS = 2**16
+"""Most rows of the case's LP (29) as its grasp family builds it (facets and
+joints padded to their buckets, `family.py`): a batch of 64 such LPs of 8
+soft contacts takes about 1 GB. A soft finger's LP has 2^nc copies of its
+friction and torque rows (`program.enumerate_signs`): 8 soft contacts with
+8 facets and 32 joints have 49,160 rows; with 16 facets they are refused."""
 
 MAX_CONTACTS = {"fpc": 16, "soft": 8}
 """Most contacts: the soft finger's |phi| terms are exact by 2^nc sign copies of
@@ -322,6 +329,7 @@ def parse_case(obj: Any) -> GraspProblem:
         if k > 0 and p_max["p_max_object"] * k >= 2.0:
             raise CaseError("p_max_object", f"P_max = {p_max['p_max_object']:g} m must be "
                             f"below 2 * contacts[{i}].radius = {2.0 / k:g} m (9)")
+    _check_lp_size(model, len(contact_list), facets, nq)
     _check_grasp_rank(position, normal, model)
     joint_mask = joint_mask_from_jacobians(jacobian, jacobian_dq, finger)
     # Host (numpy) arrays: a file of cases is stacked into batches and put on
@@ -337,6 +345,26 @@ def parse_case(obj: Any) -> GraspProblem:
         p_max_finger=np.asarray(p_max["p_max_finger"]),
         stiffness=stiffness, model=model, facets=facets, formulation=formulation,
         nmu_friction=nmu)
+
+
+def lp_rows(model: ContactModel, num_contacts: int, facets: int, num_joints: int) -> int:
+    """Rows of LP (29) of a grasp family member (`family.family_of`): nc normal
+    rows, then friction (m or 2m per contact) and torque (2 per joint) rows,
+    2^nc times for the soft finger (its |phi| sign copies)."""
+    from .family import facet_bucket, joint_bucket
+
+    cone = facet_bucket(facets) * (2 if model is ContactModel.SOFT else 1)
+    block = num_contacts * cone + 2 * joint_bucket(num_joints)
+    copies = 2 ** num_contacts if model is ContactModel.SOFT else 1
+    return num_contacts + copies * block
+
+
+def _check_lp_size(model, num_contacts, facets, num_joints):
+    rows = lp_rows(model, num_contacts, facets, num_joints)
+    if rows > MAX_LP_ROWS:
+        raise CaseError("contacts", f"LP (29) of {num_contacts} {model.value} contacts, "
+                        f"{facets} facets and {num_joints} joints would have {rows} rows; "
+                        f"at most {MAX_LP_ROWS} (fewer contacts or facets)")
 
 
 def _check_grasp_rank(position, normal, model):

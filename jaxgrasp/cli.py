@@ -58,7 +58,7 @@ def _cases(path) -> list:
 
     A .jsonl file is read line by line: a line that is not UTF-8 or longer
     than `case.MAX_CASE_BYTES` is a CaseError of its own, and the other lines
-    are read. Blank lines and lines whose first non-blank character is "#"
+    are read. A byte-order mark at the start of the file is skipped. Blank lines and lines whose first non-blank character is "#"
     (comments) are skipped. Raises InputError where the file is missing, a
     directory or unreadable, where a .json file is not UTF-8 or too large, and
     for a .jsonl file with no case.
@@ -78,7 +78,7 @@ def _cases(path) -> list:
             with open(path, "rb") as f:
                 data = f.read()
             try:
-                return [(path, None, data.decode("utf-8"))]
+                return [(path, None, data.decode("utf-8-sig"))]  # a leading BOM is skipped
             except UnicodeDecodeError as e:
                 raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
         cases = []
@@ -90,7 +90,7 @@ def _cases(path) -> list:
                         "(json)", f"{len(raw)} bytes; a case may have at most {MAX_CASE_BYTES}")))
                     continue
                 try:
-                    line = raw.decode("utf-8")
+                    line = raw.decode("utf-8-sig" if number == 1 else "utf-8")
                 except UnicodeDecodeError as e:
                     cases.append((label, number, CaseError(
                         "(json)", f"not UTF-8 text (byte {e.start} of the line)")))

@@ -175,3 +175,27 @@ def test_case_chain_covers_every_joint_the_derivative_names():
     dq = np.zeros((2, 3, 4, 4))
     dq[1, 2, 2, 3] = 0.7  # d J[1, :, 2] / d q_3: joint 3 is off the mask but not zero in (26)
     np.testing.assert_array_equal(case_chain(mask, dq), [[0, 1, -1, -1], [2, 3, -1, -1]])
+
+
+@pytest.mark.parametrize("model", ["fpc", "soft"])
+def test_lp_rows_is_the_row_count_of_the_family_program(model, fpc_case, soft_case):
+    from jaxgrasp import case as case_lib
+    from jaxgrasp import family
+    from jaxgrasp.program import build_program
+
+    problem = parse_case(fpc_case if model == "fpc" else soft_case)
+    program = build_program(family.pad(problem, family.family_of(problem)))
+    assert program.lp.A.shape[0] == case_lib.lp_rows(
+        problem.model, problem.contacts.num_contacts, problem.facets, problem.contacts.num_joints)
+
+
+def test_an_lp_too_large_to_build_is_refused_naming_the_contacts(soft_case):
+    case = copy.deepcopy(soft_case)
+    case["contacts"] = case["contacts"] * 3  # 9 soft contacts: more than 8
+    with pytest.raises(CaseError, match="field 'contacts': expected at most 8 soft contacts"):
+        parse_case(case)
+    case["contacts"] = case["contacts"][:8]
+    case["facets"] = 16  # 8 contacts, 16 facets: 81,928 rows
+    with pytest.raises(CaseError, match="field 'contacts': LP \\(29\\) of 8 soft contacts, 16 "
+                       "facets and 12 joints would have 81928 rows; at most 65536"):
+        parse_case(case)

@@ -168,3 +168,19 @@ def test_a_chunk_that_fails_loses_only_its_own_lines(hostile, monkeypatch):
     assert strip(records[0]) == strip(alone[0]) and strip(records[2]) == strip(alone[2])
     assert records[1]["status"] == "invalid_input"
     assert "could not be solved (RuntimeError: simulated defect)" in records[1]["error"]
+
+
+def test_comments_blank_lines_and_a_byte_order_mark(hostile):
+    """Blank lines and lines starting with # are skipped (documented), a
+    leading BOM is read past, and // is no comment: its line is invalid_input."""
+    _, _, _, _, alone, _, folder = hostile
+    good = (folder / "base0.json").read_text()
+    path = folder / "comments.jsonl"
+    path.write_bytes(b"\xef\xbb\xbf" + "\n".join(
+        [good, "# a comment", "   ", "  # an indented comment", "// not a comment", good]).encode()
+        + b"\n")
+    code, out, _ = run(["solve", str(path), "--json"])
+    records = [json.loads(line) for line in out.splitlines()]
+    assert code == 1 and [r["line"] for r in records] == [1, 5, 6]
+    assert strip(records[0]) == strip(records[2]) == strip(alone[0])
+    assert "a comment line starts with #" in records[1]["error"]
