@@ -41,7 +41,8 @@ numbers stay far from float64's 1.8e308 (an LP row multiplies about four)."""
 
 MIN_POSITIVE = 1e-9
 """Smallest value of a quantity that must be > 0 (mu_s, mu_m, tau_max,
-stiffness, radius, load): its inverse enters the LP."""
+stiffness, radius, load), and of the largest entry of a contact Jacobian's
+position rows unless they are all 0: its inverse enters the LP."""
 
 MAX_FACETS = 64
 """Most sides of the linearised friction cone: 64 facets are within
@@ -239,6 +240,11 @@ def _parse_contact(obj, index, model, nq_expected):
         curvature = 1.0 / _number(radius, f"{path}.radius", positive=True)
     rows = model.wrench_dim
     jacobian = _array(obj["jacobian"], f"{path}.jacobian", (rows, nq_expected))
+    top = float(np.max(np.abs(jacobian[:3])))
+    if 0 < top < MIN_POSITIVE:  # (26) takes its pseudo-inverse
+        raise CaseError(f"{path}.jacobian", f"expected the largest entry of the position "
+                        f"rows to be 0 or >= {MIN_POSITIVE:g} (m/rad), got {top:.3g}: the "
+                        "pseudo-inverse of (26) would divide by about 0")
     nq = jacobian.shape[1]
     if obj.get("jacobian_dq") is None:
         jacobian_dq = np.zeros((3, nq, nq))

@@ -103,8 +103,9 @@ _STATUS_MESSAGES = {
     Status.INVALID_INPUT: "the grasp cannot be analysed: its grasp matrix is "
     "rank-deficient or it has no internal forces (add or move contacts), or its "
     "data are not finite or overflow float64 in LP (29) (check the units: SI).",
-    Status.NOT_CONVERGED: "the LP solver stopped before its tolerance; raise "
-    "max_iters or use the HiGHS reference solver.",
+    Status.NOT_CONVERGED: "the LP solver stopped at its iteration limit before "
+    "its tolerance: raise its max_iters (Python API) or use the HiGHS reference "
+    "solver (--solver highs).",
     Status.UNREACHABLE: "inverse kinematics could not put the fingertips on the "
     "contact targets (out of reach, joint limits or overlapping fingertips); "
     "sample other contacts or start IK from another posture.",

@@ -58,9 +58,8 @@ def _structural(rng: random.Random, case: dict):
     kind = rng.choice(["extreme", "extreme", "literal", "literal", "type", "delete", "unknown",
                        "duplicate", "shorter", "longer", "deep", "scale", "facets", "count"])
     if kind == "extreme":
-        path = rng.choice(numbers)
-        return f"extreme {path} = {rng.choice(EXTREMES)!r:.40}", _dumps(
-            _set(obj, path, rng.choice(EXTREMES)))
+        path, value = rng.choice(numbers), rng.choice(EXTREMES)
+        return f"extreme {path} = {value!r:.40}", _dumps(_set(obj, path, value))
     if kind == "literal":  # a token that json.dumps cannot write, put into the text
         path, token = rng.choice(numbers), rng.choice(LITERALS)
         marker = "__HOSTILE__"

@@ -163,3 +163,21 @@ def test_grasp_status_rules(traced, certificates):
 
     got = jax.jit(status)(*inputs) if traced else status(*inputs)
     assert [Status(int(s)) for s in np.asarray(got)] == list(expected)
+
+
+def test_not_converged_advice_fits_the_solver_that_ran():
+    """HiGHS has no iteration limit to raise: its not_converged record says so."""
+    from jaxgrasp.case import load_case
+
+    problem = load_case("configs/cases/table2_fpc_uncertain.json")
+    for solver, name in ((None, "highs"), (IPM(), "ipm")):
+        solution = solve(problem, solver=solver)
+        assert solution.solver == name
+        record = solution.replace(status=np.asarray(int(Status.NOT_CONVERGED))).to_dict()
+        assert record["status"] == "not_converged"
+        if name == "highs":
+            assert record["message"].startswith("HiGHS stopped without an optimum")
+            assert "max_iters" not in record["message"]
+        else:
+            assert record["message"] == Status.NOT_CONVERGED.message
+            assert "max_iters" in record["message"]
