@@ -4,11 +4,10 @@ A case is one JSON object (schema in the README, "Grasp-case files"). Every
 field is validated; unknown fields are refused. A mistake raises `CaseError`
 naming the field and what was expected; the CLI prints it on one line.
 
-Limits (`LIMITS` and the constants below), so that no accepted case can
-overflow float64 in LP (29) or make the LP too large to build: a case of at
-most MAX_CASE_BYTES nested at most MAX_JSON_DEPTH deep, no key twice in an
-object; every number of magnitude at most MAX_MAGNITUDE, and each quantity
-that must be positive at least MIN_POSITIVE; 3 to MAX_FACETS facets, at most
+Limits (`RANGES` and the constants below), so that no accepted case can
+overflow float64 in LP (29), make it too ill-scaled to solve or too large to
+build: a case of at most MAX_CASE_BYTES nested at most MAX_JSON_DEPTH deep,
+no key twice in an object; every number within its field's range; 3 to MAX_FACETS facets, at most
 MAX_CONTACTS contacts, MAX_JOINTS joints, MAX_VERTICES REWS vertices and an
 LP of at most MAX_LP_ROWS rows.
 """
@@ -36,13 +35,32 @@ MAX_JSON_DEPTH = 32
 """Deepest nesting of arrays and objects (a case needs 7: contacts[c].jacobian_dq[a][k][l])."""
 
 MAX_MAGNITUDE = 1e9
-"""Largest |x| of any number of a case (SI units). Products of a few such
-numbers stay far from float64's 1.8e308 (an LP row multiplies about four)."""
+"""Largest |x| of a number of a case that has no range of its own (`RANGES`)."""
 
 MIN_POSITIVE = 1e-9
-"""Smallest value of a quantity that must be > 0 (mu_s, mu_m, tau_max,
-stiffness, radius, load), and of the largest entry of a contact Jacobian's
-position rows unless they are all 0: its inverse enters the LP."""
+"""Smallest largest entry of a contact Jacobian's position rows unless they
+are all 0: (26) takes their pseudo-inverse."""
+
+RANGES = {
+    "position": (10.0, None), "rews.cm_deviation": (10.0, None),
+    "p_max_object": (1.0, None), "p_max_finger": (1.0, None),
+    "radius": (1e9, 1e-6), "mu_s": (1e3, 1e-6), "mu_m": (10.0, 1e-5),
+    "tau_max": (1e6, 1e-6), "stiffness": (1e9, 1e-6),
+    "rews.load": (1e6, 1e-6), "rews.vertices": (1e6, None),
+    "jacobian": (1e3, None), "jacobian_dq": (1e3, None),
+}
+"""(largest |x|, smallest value of a positive quantity) per field (SI units:
+m, N, N m, rad): a hand's sizes, forces and torques with a margin of several
+orders of magnitude, narrow enough that LP (29) of any accepted case stays
+within what float64 and HiGHS solve (a torque limit of 1e-9 beside 1e9, or a
+CM box of 1e9 m, gave LPs that HiGHS could not). A contact field's key is its
+name without the contact's index."""
+
+
+def _range(field: str):
+    name = field.split("].")[-1] if "]." in field else field
+    return RANGES.get(name, (MAX_MAGNITUDE, None))
+
 
 MAX_FACETS = 64
 """Most sides of the linearised friction cone: 64 facets are within
@@ -121,18 +139,19 @@ def _number(value, field, *, positive=False, nonnegative=False):
 
 
 def _check_range(arr, field, positive, nonnegative):
-    """The sign and the magnitude limits (MAX_MAGNITUDE, MIN_POSITIVE) of finite numbers."""
+    """The sign and the range (`RANGES`) of finite numbers."""
+    largest_allowed, smallest_positive = _range(field)
     largest = float(np.max(np.abs(arr)))
     what = "every entry" if arr.ndim else "a number"
-    if largest > MAX_MAGNITUDE:
-        raise CaseError(field, f"expected {what} of magnitude <= {MAX_MAGNITUDE:g} "
+    if largest > largest_allowed:
+        raise CaseError(field, f"expected {what} of magnitude <= {largest_allowed:g} "
                         f"(SI units), got {largest:.6g}")
     smallest = float(np.min(arr))
     if positive and smallest <= 0:
         raise CaseError(field, f"expected {what} > 0, got {smallest:g}")
-    if positive and smallest < MIN_POSITIVE:
-        raise CaseError(field, f"expected {what} >= {MIN_POSITIVE:g} (a positive "
-                        f"quantity; SI units), got {smallest:.6g}")
+    if positive and smallest_positive and smallest < smallest_positive:
+        raise CaseError(field, f"expected {what} >= {smallest_positive:g} (SI units), "
+                        f"got {smallest:.6g}")
     if nonnegative and smallest < 0:
         raise CaseError(field, f"expected {what} >= 0, got {smallest:g}")
 

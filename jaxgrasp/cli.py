@@ -52,16 +52,36 @@ class InputError(ValueError):
     """An input file that cannot be read (exit 1); the message names the file."""
 
 
+MAX_FILE_BYTES = 2**30
+"""Largest .jsonl file (1 GiB, about 200,000 cases of Table II's size): every
+case is parsed before the first is solved, so a larger one is refused (split
+it); so is a line that never ends (a device such as /dev/zero)."""
+
+
+def _read_line(f, limit: int):
+    """The next line of a binary file (b"" at its end), at most `limit` bytes;
+    a longer line is read past in pieces, and (None, its length) comes back."""
+    line = f.readline(limit + 1)
+    if len(line) <= limit or line.endswith(b"\n"):
+        return line, len(line)
+    length = len(line)
+    while line and not line.endswith(b"\n") and length <= MAX_FILE_BYTES:
+        line = f.readline(2**20)
+        length += len(line)
+    return None, length
+
+
 def _cases(path) -> list:
     """(label, line number or None, text or CaseError) for each case in a .json
     or .jsonl file.
 
     A .jsonl file is read line by line: a line that is not UTF-8 or longer
     than `case.MAX_CASE_BYTES` is a CaseError of its own, and the other lines
-    are read. A byte-order mark at the start of the file is skipped. Blank lines and lines whose first non-blank character is "#"
-    (comments) are skipped. Raises InputError where the file is missing, a
-    directory or unreadable, where a .json file is not UTF-8 or too large, and
-    for a .jsonl file with no case.
+    are read. A byte-order mark at the start of the file is skipped. Blank
+    lines and lines whose first non-blank character is "#" (comments) are
+    skipped. Raises InputError where the file is missing, a directory or
+    unreadable, where a .json file is not UTF-8 or larger than a case may be,
+    for a .jsonl file larger than MAX_FILE_BYTES and for one with no case.
     """
     from .case import MAX_CASE_BYTES, CaseError
 
@@ -71,23 +91,30 @@ def _cases(path) -> list:
         raise InputError(f"{path}: is a directory; expected a .json case file or a .jsonl "
                          "file of cases")
     try:
-        if not path.endswith(".jsonl"):
-            if os.path.getsize(path) > MAX_CASE_BYTES:
-                raise InputError(f"{path}: {os.path.getsize(path)} bytes; a case may have at "
-                                 f"most {MAX_CASE_BYTES}")
-            with open(path, "rb") as f:
-                data = f.read()
-            try:
-                return [(path, None, data.decode("utf-8-sig"))]  # a leading BOM is skipped
-            except UnicodeDecodeError as e:
-                raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
-        cases = []
         with open(path, "rb") as f:
-            for number, raw in enumerate(f, start=1):
+            if not path.endswith(".jsonl"):
+                data = f.read(MAX_CASE_BYTES + 1)
+                if len(data) > MAX_CASE_BYTES:
+                    raise InputError(f"{path}: more than {MAX_CASE_BYTES} bytes; a case may "
+                                     f"have at most {MAX_CASE_BYTES}")
+                try:
+                    return [(path, None, data.decode("utf-8-sig"))]  # a leading BOM is skipped
+                except UnicodeDecodeError as e:
+                    raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
+            cases, total, number = [], 0, 0
+            while True:
+                raw, length = _read_line(f, MAX_CASE_BYTES)
+                total += length
+                if total > MAX_FILE_BYTES:
+                    raise InputError(f"{path}: more than {MAX_FILE_BYTES} bytes; a .jsonl file "
+                                     f"may have at most {MAX_FILE_BYTES} (split it)")
+                if raw == b"":
+                    break
+                number += 1
                 label = f"{path} line {number}"
-                if len(raw) > MAX_CASE_BYTES:
+                if raw is None:
                     cases.append((label, number, CaseError(
-                        "(json)", f"{len(raw)} bytes; a case may have at most {MAX_CASE_BYTES}")))
+                        "(json)", f"{length} bytes; a case may have at most {MAX_CASE_BYTES}")))
                     continue
                 try:
                     line = raw.decode("utf-8-sig" if number == 1 else "utf-8")
@@ -95,7 +122,7 @@ def _cases(path) -> list:
                     cases.append((label, number, CaseError(
                         "(json)", f"not UTF-8 text (byte {e.start} of the line)")))
                     continue
-                stripped = line.strip()
+                stripped = line.strip(" \t\r\n")  # JSON's whitespace
                 if stripped and not stripped.startswith("#"):
                     cases.append((label, number, line))
     except OSError as e:

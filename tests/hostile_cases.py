@@ -95,7 +95,7 @@ def _structural(rng: random.Random, case: dict):
         return f"deep {depth}", text.replace(b'"__DEEP__"', b"[" * depth + b"1" + b"]" * depth)
     if kind == "scale":  # every number of one array multiplied: overflow later on
         path = rng.choice(lists)
-        factor = rng.choice([1e300, 1e-300, 1e154, -1e200, 1e12])
+        factor = rng.choice([1e300, 1e-300, 1e154, -1e200, 1e12, 1e3, 1e-3, -1.0])
         scaled = json.loads(json.dumps(_get(obj, path)), parse_float=lambda s: float(s) * factor,
                             parse_int=lambda s: int(s) * factor)
         return f"scale {path} x {factor:g}", _dumps(_set(obj, path, scaled))

@@ -19,6 +19,7 @@ import traceback
 
 import pytest
 
+from jaxgrasp.capacity import T_CAP
 from jaxgrasp.cli import main
 
 import hostile_cases
@@ -184,3 +185,65 @@ def test_comments_blank_lines_and_a_byte_order_mark(hostile):
     assert code == 1 and [r["line"] for r in records] == [1, 5, 6]
     assert strip(records[0]) == strip(records[2]) == strip(alone[0])
     assert "a comment line starts with #" in records[1]["error"]
+
+
+def _corner(base, name, change):
+    case = json.loads(json.dumps(base))
+    change(case)
+    case["name"] = name
+    return case
+
+
+def _range_corners(bases):
+    fpc, soft = bases[0], bases[1]
+    nq = len(fpc["tau_max"])
+    alternating = [1e6 if k % 2 else 1e-6 for k in range(nq)]
+    big_box = {"load": 1e6, "gravity": [1.0, 1.0, 1.0], "cm_deviation": [10.0, 10.0, 10.0]}
+    tiny_load = {"load": 1e-6, "gravity": [0.0, -1.0, 0.0], "cm_deviation": [0.0, 0.0, 0.0]}
+
+    def scale(name, factor):
+        def change(case):
+            for contact in case["contacts"]:
+                contact[name] = (json.loads(json.dumps(contact[name]),
+                                            parse_float=lambda s: float(s) * factor))
+        return change
+
+    return [
+        _corner(fpc, "torque limits 1e-6", lambda c: c.update(tau_max=[1e-6] * nq)),
+        _corner(fpc, "torque limits 1e-6 beside 1e6", lambda c: c.update(tau_max=alternating)),
+        _corner(soft, "soft, limits 1e-6 beside 1e6", lambda c: c.update(tau_max=alternating)),
+        _corner(fpc, "1e6 N, 10 m CM box", lambda c: c.update(rews=big_box)),
+        _corner(fpc, "1e6 N, 10 m box, limits 1e-6",
+                lambda c: c.update(rews=big_box, tau_max=[1e-6] * nq)),
+        _corner(fpc, "1e-6 N on limits of 1e6", lambda c: c.update(rews=tiny_load, tau_max=[1e6] * nq)),
+        _corner(soft, "mu_m 1e-5", lambda c: c.update(mu_m=1e-5)),
+        _corner(fpc, "P^F_max 1 m", lambda c: c.update(p_max_finger=1.0)),
+        _corner(fpc, "dJ/dq x 1e4", scale("jacobian_dq", 1e4)),
+        _corner(fpc, "Jacobians x 1e-6", scale("jacobian", 1e-6)),
+    ]
+
+
+def test_the_corners_of_the_ranges_solve_as_the_reference_says(hostile):
+    """Cases at the corners of the documented ranges (tiny beside huge) are
+    solved: HiGHS's status and rho* as the numpy reference's, and capacity's
+    largest load is 1 / rho* (the LP is homogeneous in the REWS)."""
+    _, _, _, _, _, _, folder = hostile
+    bases = [json.loads((ROOT / "configs" / "cases" / name).read_text()) for name in BASES]
+    cases = _range_corners(bases)
+    path = folder / "corners.jsonl"
+    path.write_text("".join(json.dumps(c) + "\n" for c in cases))
+    code, out, _ = run(["solve", str(path), "--json"])
+    records = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and len(records) == len(cases)
+    code, out, _ = run(["capacity", str(path), "--load", "--json"])
+    loads = [json.loads(line) for line in out.splitlines()]
+    for case, record, load in zip(cases, records, loads):
+        ref = numpy_reference.reference(case)
+        assert record["status"] == ref["status"], case["name"]
+        assert record["status"] in ("graspable", "cannot_grasp"), case["name"]
+        assert record["rho"] == pytest.approx(ref["rho"], rel=1e-7), case["name"]
+        if 1.0 / record["rho"] < T_CAP:
+            assert load["status"] == "optimal", case["name"]
+            assert load["t"] * record["rho"] == pytest.approx(1.0, rel=1e-9), case["name"]
+        else:  # the load could grow beyond capacity's cap
+            assert load["status"] == "unbounded", case["name"]

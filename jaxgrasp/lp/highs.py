@@ -63,6 +63,42 @@ def _model(c, A, b, lower, upper):
     return lp
 
 
+def _power_of_two(scale):
+    """2^round(log2(scale)) (1 where scale is 0): a factor that scales exactly."""
+    scale = np.where(scale > 0, scale, 1.0)
+    return np.exp2(np.round(np.log2(scale)))
+
+
+RUIZ_PASSES = 8
+"""Passes of Ruiz's equilibration in `equilibrated`."""
+
+
+def equilibrated(A, b):
+    """Column, right-hand-side and row factors (s, beta, r), powers of two, that
+    bring A x <= b to the scale of 1: x = beta x~ / s solves it where
+    x~ solves (A / (r s^T)) x~ <= b / (beta r), whose multipliers are r y.
+
+    Ruiz's equilibration (each pass divides every row and column by the
+    square root of its largest entry), then the right-hand side by its median
+    nonzero entry (not the largest: a loose bound row, such as capacity's
+    t <= 1e6, would shrink every other row's right-hand side below HiGHS's
+    tolerance). HiGHS's tolerances are absolute (1e-7): a grasp whose loads, torque
+    limits and rho* are far from 1 (a load of 1e-6 N on torque limits of
+    1e6 N m: rho* ~ 1e-12) was solved to a wrong optimum unscaled. Powers of
+    two keep the scaled LP exactly the LP."""
+    m, n = A.shape
+    r, s = np.ones(m), np.ones(n)
+    scaled = np.abs(A)
+    for _ in range(RUIZ_PASSES):
+        row = _power_of_two(np.sqrt(np.max(scaled, axis=1, initial=0.0)))
+        col = _power_of_two(np.sqrt(np.max(scaled / row[:, None], axis=0, initial=0.0)))
+        r, s = r * row, s * col
+        scaled = np.abs(A) / r[:, None] / s
+    rhs = np.abs(b) / r
+    beta = float(_power_of_two(np.median(rhs[rhs > 0]) if np.any(rhs > 0) else 1.0))
+    return s, beta, r
+
+
 @dataclasses.dataclass(frozen=True)
 class HiGHS:
     """HiGHS simplex (`solver`: "simplex", "ipm" or "choose"), float64."""
@@ -98,17 +134,21 @@ class HiGHS:
             # Empty rows (0 <= b, a grasp family's padding) are not passed: HiGHS
             # then solves the grasp's own LP, and their multipliers are 0.
             rows = np.any(A[i] != 0, axis=1) | (b[i] < 0)
+            A_i, b_i = A[i][rows], b[i][rows]
+            s, beta, r = equilibrated(A_i, b_i)
             h.clearModel()
-            h.passModel(_model(c[i], A[i][rows], b[i][rows], lower[i], upper[i]))
+            h.passModel(_model(c[i] / s, A_i / r[:, None] / s, b_i / (beta * r),
+                               lower[i] * s / beta, upper[i] * s / beta))
             h.run()
             code = _STATUS.get(h.getModelStatus(), LPStatus.NOT_CONVERGED)
             status[i] = code
             iterations[i] = h.getInfo().simplex_iteration_count
             if code == LPStatus.OPTIMAL:
                 solution = h.getSolution()
-                x[i] = solution.col_value
+                x[i] = beta * np.asarray(solution.col_value) / s
                 y[i] = 0.0
-                y[i, rows] = -np.asarray(solution.row_dual)  # HiGHS: <= 0 on active upper bounds
+                # HiGHS: <= 0 on active upper bounds; the scaled rows' multipliers are r y.
+                y[i, rows] = -np.asarray(solution.row_dual) / r
                 objective[i] = c[i] @ x[i]
         out = LPSolution(x=x, y=y, objective=objective, status=status, iterations=iterations)
         if single:
