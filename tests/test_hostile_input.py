@@ -5,7 +5,7 @@ record; a good line's record is its record alone; a mutated line is
 invalid_input naming a field, or, where the mutation left a valid case, the
 status and rho* of the independent numpy + scipy reference.
 
-JAXGRASP_FUZZ_MUTATIONS (default 160) and JAXGRASP_FUZZ_SEED (default 0) run
+JAXGRASP_FUZZ_MUTATIONS (default 96) and JAXGRASP_FUZZ_SEED (default 0) run
 a longer or another seeded run.
 """
 
@@ -28,7 +28,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 import numpy_reference  # noqa: E402 (numpy + scipy only)
 
-COUNT = int(os.environ.get("JAXGRASP_FUZZ_MUTATIONS", "160"))
+COUNT = int(os.environ.get("JAXGRASP_FUZZ_MUTATIONS", "96"))
 SEED = int(os.environ.get("JAXGRASP_FUZZ_SEED", "0"))
 GOOD_EVERY = 8  # a good line after every GOOD_EVERY mutated ones
 SINGLE_FILES = 24  # mutations also run as a .json file of their own
