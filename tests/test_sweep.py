@@ -154,7 +154,13 @@ def test_the_demo_writes_only_untracked_files():
     root = pathlib.Path(__file__).resolve().parents[1]
     out = config.read(root / "configs" / "fig6.toml")["out"]
     assert out == "demo/fig6"
-    for name in ("fig6.csv", "fig6.json", "fig6.png", "manifest.json"):
+    assert "demo/" in (root / ".gitignore").read_text().splitlines()
+    try:  # and git agrees, where this is a git work tree
+        inside = subprocess.run(["git", "rev-parse", "--is-inside-work-tree"], cwd=root,
+                                capture_output=True, text=True).stdout.strip() == "true"
+    except OSError:  # no git
+        inside = False
+    for name in ("fig6.csv", "fig6.json", "fig6.png", "manifest.json") if inside else ():
         check = subprocess.run(["git", "check-ignore", "-q", f"{out}/{name}"], cwd=root)
         assert check.returncode == 0, name
 
