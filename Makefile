@@ -19,9 +19,8 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxgrasp fig6 --config configs/fig6.toml --restart
 
 # The suite runs on every core (pytest-xdist, one worker per core, a test
-# module per worker at a time), the long modules first and the 500-LP
-# accuracy runs last (tests/conftest.py: LONGEST_FIRST, LAST;
-# --no-loadscope-reorder keeps that order).
+# module per worker at a time), the long modules first (tests/conftest.py:
+# LONGEST_FIRST; --no-loadscope-reorder keeps that order).
 test: $(STAMP)
 	$(PY) -m pytest -n auto --dist loadfile --no-loadscope-reorder --durations=40
 

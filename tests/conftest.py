@@ -137,23 +137,23 @@ def _free_compiled_programs():
 
 # make test runs the suite on every core (pytest-xdist, --dist loadfile): a
 # test module is one unit of work (its module fixtures are computed once).
-# The long modules start first, so that short ones fill the cores at the end,
-# and the 500-LP accuracy runs come last: by then the suite's persistent
-# cache holds the builders they share with it, where at the start both
-# would compile them at once. (A schedule, never a dependency: each module
-# also runs alone.)
+# The long modules start first, longest first (measured in a fresh clone), so
+# that short ones fill the cores at the end; the two PDHG accuracy runs start
+# at once, each solving the HiGHS references of its end of the 500-LP set
+# for both (solver_accuracy.reference). (A schedule, never a dependency: each
+# module also runs alone.)
 LONGEST_FIRST = (
-    "test_gradients.py", "test_search.py", "test_contacts.py", "test_rank.py",
-    "test_lp_solvers.py", "test_program.py", "test_devices.py", "test_hand.py",
-    "test_cli.py", "test_dense.py", "test_family.py",
+    "test_solver_accuracy_pdhg_float64.py", "test_solver_accuracy_pdhg_float32.py",
+    "test_gradients.py", "test_search.py", "test_hand.py", "test_devices.py",
+    "test_contacts.py", "test_lp_solvers.py", "test_program.py", "test_rank.py", "test_cli.py",
+    "test_dense.py", "test_family.py", "test_solver_accuracy.py", "test_hostile_input.py",
+    "test_fused.py", "test_tour.py", "test_simulate.py", "test_sweep.py", "test_capacity.py",
 )
-LAST = ("test_solver_accuracy_pdhg_float64.py", "test_solver_accuracy_pdhg_float32.py",
-        "test_solver_accuracy.py")
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    order = LONGEST_FIRST + (None,) + LAST
+    order = LONGEST_FIRST + (None,)
 
     def rank(item):
         module = item.nodeid.partition("::")[0].rsplit("/", 1)[-1]

@@ -4,8 +4,14 @@ random P_max, loads, CM boxes, friction): the same status on every case, and
 rho* to 1e-7 relative (float64, on every case) or 1e-4 (float32, on 99 % of
 the 500 cases, and no case off by more than 1e-2)."""
 
+import fcntl
+import hashlib
+import types
+from pathlib import Path
+
 import numpy as np
 
+from jaxgrasp import sweep
 from jaxgrasp.solve import solve
 from jaxgrasp.types import Status
 
@@ -13,23 +19,53 @@ from conftest import random_grasp_batch
 
 GROUPS = [("fpc", 3, 100), ("fpc", 4, 100), ("fpc", 5, 100), ("soft", 3, 100), ("soft", 4, 80),
           ("soft", 5, 20)]
-_REFERENCE = {}
+# The HiGHS references are computed once for the suite's processes: the
+# first process that needs a group solves it, under the group's file lock, and leaves
+# its status, rho* and violation in .pytest_cache, keyed by the package's
+# source and these files (a changed solver or test set is solved again).
+_STORE = Path(__file__).resolve().parents[1] / ".pytest_cache" / "accuracy_reference"
+_FIELDS = ("status", "rho", "violation")
+_BATCH = {}
+
+
+def _key():
+    here = Path(__file__).resolve().parent
+    tests = b"".join((here / name).read_bytes() for name in ("solver_accuracy.py", "conftest.py"))
+    return hashlib.sha256(sweep.code_fingerprint().encode() + tests).hexdigest()[:16]
 
 
 def reference(model, nc, count):
+    """The group's batch and its HiGHS solution (status, rho, violation)."""
     key = (model, nc, count)
-    if key not in _REFERENCE:
-        batch = random_grasp_batch(model, nc, count, 10000 * nc + (0 if model == "fpc" else 5000))
-        _REFERENCE[key] = (batch, solve(batch))
-    return _REFERENCE[key]
+    if key not in _BATCH:
+        _BATCH[key] = random_grasp_batch(model, nc, count,
+                                         10000 * nc + (0 if model == "fpc" else 5000))
+    batch = _BATCH[key]
+    _STORE.mkdir(parents=True, exist_ok=True)
+    path = _STORE / f"{_key()}-{model}-{nc}-{count}.npz"
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not path.exists():
+                out = solve(batch)
+                tmp = path.with_suffix(".tmp.npz")
+                np.savez(tmp, **{f: np.asarray(getattr(out, f)) for f in _FIELDS})
+                tmp.replace(path)
+            with np.load(path) as saved:
+                ref = types.SimpleNamespace(**{f: saved[f] for f in _FIELDS})
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return batch, ref
 
 
-def compare(solver, rtol, fraction):
+def compare(solver, rtol, fraction, reverse=False):
     """Asserts the statuses, rho* and violations of every group; returns each
-    group's largest relative rho* error and its LP shape."""
+    group's largest relative rho* error and its LP shape. reverse: the groups
+    in the other order (the two PDHG modules run at once, each solving the
+    references the other has not yet solved)."""
     counts = np.zeros(len(Status), int)
     errors, every_error = {}, []
-    for group in GROUPS:
+    for group in GROUPS[::-1] if reverse else GROUPS:
         batch, ref = reference(*group)
         out = solve(batch, solver=solver)
         status, ref_status = np.asarray(out.status), np.asarray(ref.status)

@@ -8,4 +8,4 @@ from solver_accuracy import compare
 
 
 def test_pdhg_float32_matches_highs():
-    compare(PDHG(dtype="float32"), rtol=1e-4, fraction=0.99)
+    compare(PDHG(dtype="float32"), rtol=1e-4, fraction=0.99, reverse=True)
