@@ -1,6 +1,6 @@
 """Fit the Kanazawa-hand stand-in's free dimensions to the paper's Table II rho values.
 
-The paper's hand geometry is unpublished (NOTES.md). This script adjusts the
+The paper's hand geometry is unpublished (docs/paper.md). This script adjusts the
 stand-in's link lengths and finger-base positions (experiments/standin_mjcf.py)
 so that its Table II rho values, for the Table II grasp (three fingertips on
 C1..C3 of the 38 mm cylinder), come as close as the geometry allows to the
@@ -14,7 +14,7 @@ dimensions, each kept inside a plausible range by a sigmoid.
 
     python experiments/calibrate_standin.py [--steps 300] [--lr 0.1] [--init JSON] [--write]
 
---write regenerates configs/hands/kanazawa_standin.xml (with the "table2"
+--write regenerates jaxgrasp/data/hands/kanazawa_standin.xml (with the "table2"
 keyframe) and experiments/results/calibrate_standin.json.
 """
 
@@ -42,7 +42,7 @@ from jaxgrasp import table2  # noqa: E402
 from jaxgrasp.sensitivity import rho_star  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-XML = ROOT / "configs" / "hands" / "kanazawa_standin.xml"
+XML = ROOT / "jaxgrasp" / "data" / "hands" / "kanazawa_standin.xml"
 RESULT = ROOT / "experiments" / "results" / "calibrate_standin.json"
 
 # Plausible ranges [m] for the free dimensions of a 4-finger hand this size.

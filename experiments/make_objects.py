@@ -1,4 +1,4 @@
-"""Regenerate the meshes shipped in configs/objects/ (deterministic, trimesh only).
+"""Regenerate the meshes shipped in jaxgrasp/data/objects/ (deterministic, trimesh only).
 
     python experiments/make_objects.py
 
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-OBJECTS_DIR = Path(__file__).resolve().parents[1] / "configs" / "objects"
+OBJECTS_DIR = Path(__file__).resolve().parents[1] / "jaxgrasp" / "data" / "objects"
 
 EGG_HALF_LENGTH = 0.029  # a [m]
 EGG_RADIUS = 0.021  # b [m]

@@ -1,7 +1,7 @@
 """MJCF text of the Kanazawa-hand stand-in from its free dimensions.
 
 The paper's hand (4 fingers, 12 joints, 3 per finger; proximal joints 0.805 N m,
-the others 0.232 N m) has unpublished geometry, so `configs/hands/
+the others 0.232 N m) has unpublished geometry, so `jaxgrasp/data/hands/
 kanazawa_standin.xml` is generated here from a few dimensions that
 `calibrate_standin.py` fits to the paper's Table II rho values.
 

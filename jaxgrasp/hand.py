@@ -5,7 +5,7 @@ so kinematics, Jacobians and dJ/dq are JAX functions of the posture q (and of
 the model's arrays, which the stand-in calibration differentiates). Kernels are
 written for one posture; batch them with `jax.vmap`.
 
-Fingertip convention (documented in docs/reference.md, "Hands"):
+Fingertip convention (documented in docs/hands-and-objects.md):
   * a geom or site whose name starts with ``fingertip`` marks a fingertip; the
     rest of its name (after ``fingertip``, stripped of ``_``) names the finger;
   * the geom/site must be a sphere (its radius is size[0]) or a capsule, whose
@@ -40,10 +40,11 @@ with contextlib.redirect_stdout(io.StringIO()):
     # mujoco.mjx prints "Failed to import warp" on stdout when warp is absent.
     from mujoco import mjx
 
+from . import data
 from .types import pytree_dataclass, static_field
 
 FINGERTIP_PREFIX = "fingertip"
-CONFIG_HANDS = Path(__file__).resolve().parents[1] / "configs" / "hands"
+SHIPPED_HANDS_DIR = data.path("hands")
 
 
 class HandError(ValueError):
@@ -187,11 +188,11 @@ def _fit_pad_sphere(model: mujoco.MjModel, body_id: int, depth: float = 0.008):
 
 REGISTRY = {
     "shadow": _shadow_spec,
-    "kanazawa_standin": lambda: mujoco.MjSpec.from_file(str(CONFIG_HANDS / "kanazawa_standin.xml")),
+    "kanazawa_standin": lambda: mujoco.MjSpec.from_file(str(SHIPPED_HANDS_DIR / "kanazawa_standin.xml")),
 }
 
 
-MJCF_FILES = {"kanazawa_standin": CONFIG_HANDS / "kanazawa_standin.xml"}
+MJCF_FILES = {"kanazawa_standin": SHIPPED_HANDS_DIR / "kanazawa_standin.xml"}
 
 
 def mjcf_text(source) -> str:
@@ -359,12 +360,6 @@ def tip_centers_at(hand: Hand, data: mjx.Data):
 def tip_centers(hand: Hand, q):
     """(nf, 3) world positions of the fingertip sphere centres at posture q."""
     return tip_centers_at(hand, kinematics(hand, q))
-
-
-def tip_rotations(hand: Hand, q):
-    """(nf, 3, 3) world orientations of the fingertip bodies."""
-    data = kinematics(hand, q)
-    return jnp.stack([data.xmat[b] for b in hand.tip_body])
 
 
 def point_jacobians_at(hand: Hand, data: mjx.Data, local_points):

@@ -77,12 +77,12 @@ import scipy.linalg
 import scipy.sparse
 import trimesh
 
-from jaxgrasp.types import pytree_dataclass, static_field
+from . import data
+from .types import pytree_dataclass, static_field
 
 Array = Any
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_OBJECTS_DIR = REPO_ROOT / "configs" / "objects"
+SHIPPED_OBJECTS_DIR = data.path("objects")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 AXES = ("x", "y", "z")
 DEFAULT_AXIS = "y"
@@ -262,14 +262,15 @@ PRIMITIVES = {"sphere": sphere, "box": box, "cylinder": cylinder, "capsule": cap
 
 
 def _resolve_mesh_path(path) -> Path:
-    """path as given, else relative to the repository root (configs/...)."""
+    """path as given (relative to the working directory), else a file of the
+    shipped objects folder (jaxgrasp/data/objects: `egg.stl`)."""
     candidate = Path(path).expanduser()
     if candidate.is_file():
         return candidate
-    if not candidate.is_absolute() and (REPO_ROOT / candidate).is_file():
-        return REPO_ROOT / candidate
+    if not candidate.is_absolute() and (SHIPPED_OBJECTS_DIR / candidate).is_file():
+        return SHIPPED_OBJECTS_DIR / candidate
     raise ObjectError("object.mesh", f"mesh file '{path}' not found (looked in the working "
-                      f"directory and in {REPO_ROOT})")
+                      f"directory and in the shipped objects, {SHIPPED_OBJECTS_DIR})")
 
 
 def load_mesh(path) -> GraspObject:
@@ -461,7 +462,7 @@ def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>") -> GraspObjec
 
 
 def shipped_objects() -> dict[str, Path]:
-    """The meshes shipped in configs/objects/, by name (file stem)."""
+    """The meshes shipped in jaxgrasp/data/objects/, by name (file stem)."""
     if not SHIPPED_OBJECTS_DIR.is_dir():
         return {}
     return {path.stem: path for path in sorted(SHIPPED_OBJECTS_DIR.iterdir())

@@ -112,9 +112,9 @@ def test_mesh_formats_and_specs_load_the_same_egg(tmp_path, monkeypatch):
     mesh.export(tmp_path / "egg.ply")
     points = np.random.default_rng(2).uniform(-0.04, 0.04, (QUERY_POINTS, 3))
     expected = closest_points(objects.load_mesh(EGG_PATH), points).distance
-    monkeypatch.chdir(tmp_path)  # relative config paths resolve from the repo root
-    specs = ["egg", str(EGG_PATH), "configs/objects/egg.stl", "mesh:path=configs/objects/egg.stl",
-             "egg.obj", "egg.ply"]
+    # Relative paths: from the working directory, else the shipped objects folder.
+    monkeypatch.chdir(tmp_path)
+    specs = ["egg", str(EGG_PATH), "egg.stl", "mesh:path=egg.stl", "egg.obj", "egg.ply"]
     for spec in specs:
         obj = objects.parse_object_spec(spec)
         assert obj.kind is objects.ObjectKind.MESH and obj.mesh.num_faces == len(mesh.faces), spec

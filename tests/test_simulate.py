@@ -4,16 +4,14 @@ and inputs, per-trial model edits equal a scene compiled with them, and trials
 repeat exactly with a seed."""
 
 import json
-from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from jaxgrasp import fig7, simulate, table2
+from jaxgrasp import data, fig7, plans, simulate, table2
 
-HAND_XML = (Path(__file__).resolve().parent.parent / "configs" / "hands" /
-            "kanazawa_standin.xml").read_text()
+HAND_XML = data.path("hands", "kanazawa_standin.xml").read_text()
 TIPS = ("thumb_distal", "index_distal", "middle_distal")
 # A short trial for MJX on the CPU: 0.5 s of 1 ms steps.
 SHORT = simulate.Schedule(close_s=0.1, settle_s=0.1, lift_s=0.2, hold_s=0.1, lift_m=0.02)
@@ -23,7 +21,7 @@ SHORT = simulate.Schedule(close_s=0.1, settle_s=0.1, lift_s=0.2, hold_s=0.1, lif
 def grasp():
     hand, obj = table2.standin_hand(), table2.cylinder()
     q = np.asarray(hand.mj.key("table2").qpos)
-    planned = fig7.plan(hand, obj, q, (0, 1, 2), {"model": "fpc", "load": 1.0}, "uncertain")
+    planned = plans.plan(hand, obj, q, (0, 1, 2), {"model": "fpc", "load": 1.0}, "uncertain")
     scene = simulate.build_scene(HAND_XML, obj, hand.joint_names, TIPS)
     return hand, obj, q, planned, scene
 
