@@ -43,7 +43,6 @@ and prints a table.
 """
 
 import argparse
-import contextlib
 import cProfile
 import io
 import json
@@ -285,7 +284,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
                                                                           with_stiffness=False)).lp, ipm)
 
     gradient = jax.jit(jax.vmap(jax.grad(rho)))
-    # Traced under `_plain_spectral_norm`: reverse mode through the Jacobi sweeps.
+    # Traced under `dense.derivatives_through_sweeps`: reverse mode through the Jacobi sweeps.
     gradient_plain_norm = jax.jit(jax.vmap(jax.grad(rho)))
 
     solvers = [(label, solver) for label, solver in SOLVERS if label in args.solvers]
@@ -369,7 +368,7 @@ def run_case(name, hand, sizes, args, rows, save, device):
         _, t = timed(gradient, jnp.asarray(grad_q))
         row["stages_s"]["gradient d rho/dq (IPM, per posture x B)"] = t * size / len(grad_q)
         if not args.skip_before:
-            with _plain_spectral_norm():
+            with dense.derivatives_through_sweeps():
                 _, t = timed(gradient_plain_norm, jnp.asarray(grad_q))
             row["stages_s"]["gradient d rho/dq, norms differentiated through Jacobi (before)"] = (
                 t * size / len(grad_q))
@@ -429,18 +428,6 @@ def run_case(name, hand, sizes, args, rows, save, device):
         rows.append(row)
         save()
         print(format_row(row), flush=True)
-
-
-@contextlib.contextmanager
-def _plain_spectral_norm():
-    """Functions traced inside see `dense.spectral_norm_plain`: the margins' norms
-    differentiated through the Jacobi sweeps, as before their closed-form derivative."""
-    closed_form = dense.spectral_norm
-    dense.spectral_norm = dense.spectral_norm_plain
-    try:
-        yield
-    finally:
-        dense.spectral_norm = closed_form
 
 
 def jacobian_uncertainty_library_pinv(problem):

@@ -10,7 +10,7 @@ from . import xla_flags as _xla_flags
 _xla_flags.apply()  # before JAX starts a backend: see xla_flags.py
 
 from .family import solve_many  # noqa: E402
-from .lp import IPM, PDHG, HiGHS, LPSolution, LPStatus  # noqa: E402
+from .lp import IPM, PDHG, Auto, FusedIPM, HiGHS, LPSolution, LPStatus, Solver  # noqa: E402
 from .programs import enable_cache  # noqa: E402
 from .solve import GraspSolution, solve  # noqa: E402
 from .types import (LP, ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,  # noqa: E402
@@ -19,7 +19,7 @@ from .types import (LP, ContactModel, Contacts, Formulation, GraspProblem, NmuFr
 __version__ = "0.1.0"
 
 __all__ = [
-    "LP", "ContactModel", "Contacts", "Formulation", "GraspProblem", "GraspSolution",
-    "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Status", "enable_cache",
-    "solve", "solve_many",
+    "LP", "Auto", "ContactModel", "Contacts", "Formulation", "FusedIPM", "GraspProblem",
+    "GraspSolution", "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Solver",
+    "Status", "enable_cache", "solve", "solve_many",
 ]

@@ -940,7 +940,9 @@ def _sampling_options(p, n: int, out_help: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
+    from .config import OptionParser
+
+    parser = OptionParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("solve", help="solve LP (29)/(6) for a grasp case (.json) or cases (.jsonl)")
     p.add_argument("case", help="a .json case file or a .jsonl file of cases, one per line")

@@ -65,14 +65,35 @@ def read(path) -> dict:
     return data
 
 
-def options(parser: argparse.ArgumentParser) -> dict:
+class OptionParser(argparse.ArgumentParser):
+    """An ArgumentParser that keeps the actions its add_argument returned
+    (`actions`, in order), so that configs can be checked against a command's
+    options without argparse's private attributes. Subparsers made by
+    add_subparsers().add_parser are OptionParsers too."""
+
+    def __init__(self, *args, **kwargs):
+        self.actions: list[argparse.Action] = []
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        self.actions.append(action)
+        return action
+
+
+def options(parser: OptionParser) -> dict:
     """dest -> argparse action for every option of a (sub)command that a config may set."""
-    return {a.dest: a for a in parser._actions
+    return {a.dest: a for a in parser.actions
             if a.option_strings and a.dest not in ("help", "config")}
 
 
+def _is_flag(action: argparse.Action) -> bool:
+    """A store_true option: it takes no value and stores True."""
+    return action.nargs == 0 and action.const is True
+
+
 def _expect(action) -> str:
-    if isinstance(action, argparse._StoreTrueAction):
+    if _is_flag(action):
         return "true or false"
     if action.type is int:
         return "an integer"
@@ -87,7 +108,7 @@ def convert(action, value, where: str):
         got = value if got is None else got
         raise ConfigError(f"{where}: expected {_expect(action)}, got {json.dumps(got, default=str)}")
 
-    if isinstance(action, argparse._StoreTrueAction):
+    if _is_flag(action):
         if not isinstance(value, bool):
             fail()
         out = value
@@ -113,9 +134,9 @@ def convert(action, value, where: str):
     return out
 
 
-def given_on_command_line(parser: argparse.ArgumentParser, argv: list) -> set:
+def given_on_command_line(parser: OptionParser, argv: list) -> set:
     """dests of the options that appear in argv (the parser has allow_abbrev=False)."""
-    strings = {s: a.dest for a in parser._actions for s in a.option_strings}
+    strings = {s: a.dest for a in parser.actions for s in a.option_strings}
     out = set()
     for token in argv:
         name = token.split("=", 1)[0]

@@ -24,6 +24,8 @@ unrolled Jacobi eigendecomposition with vectors (`symmetric_eigen`).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
 
 import jax
@@ -226,8 +228,34 @@ def spectral_norm_plain(X, sweeps=None):
     return _norm_from_top(jnp.max(symmetric_eigenvalues(gram(X), sweeps)))
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+_THROUGH_SWEEPS = contextvars.ContextVar("jaxgrasp_norms_through_sweeps", default=False)
+
+
+@contextlib.contextmanager
+def derivatives_through_sweeps():
+    """Within this context, `spectral_norm` is `spectral_norm_plain`: its
+    derivative is autodiff through the Jacobi sweeps instead of the closed
+    form. The slower variant, for benchmarks that race the two and as a
+    reference. It is read when a function is traced: a jitted function traced
+    outside the context keeps the closed form."""
+    token = _THROUGH_SWEEPS.set(True)
+    try:
+        yield
+    finally:
+        _THROUGH_SWEEPS.reset(token)
+
+
 def spectral_norm(X, sweeps=None):
+    """Largest singular value of a small matrix X (p x q), with the closed-form
+    derivative of `spectral_norm_closed_form` (or, within
+    `derivatives_through_sweeps`, `spectral_norm_plain`)."""
+    if _THROUGH_SWEEPS.get():
+        return spectral_norm_plain(X, sweeps)
+    return spectral_norm_closed_form(X, sweeps)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def spectral_norm_closed_form(X, sweeps=None):
     """Largest singular value of a small matrix X (p x q): the square root of the
     largest eigenvalue of its smaller Gram matrix (`symmetric_eigenvalues`).
 
@@ -242,7 +270,7 @@ def spectral_norm(X, sweeps=None):
     return spectral_norm_plain(X, sweeps)
 
 
-@spectral_norm.defjvp
+@spectral_norm_closed_form.defjvp
 def _spectral_norm_jvp(sweeps, primals, tangents):
     (X,), (dX,) = primals, tangents
     w, V = symmetric_eigen(gram(X), sweeps)

@@ -23,74 +23,15 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from . import contacts as contacts_lib
+from . import plans as plans_lib
 from . import simulate
-from .solve import solve
-from .types import Status
+from .plans import Plan
 
 SCALES = (1.5, 2.0, 2.5)
 MODELS = ("fpc", "soft")
-GROUPS = "ABCD"
-
-
-@dataclasses.dataclass(frozen=True)
-class Plan:
-    """The planned inputs of one formulation: status, rho*, the desired posture
-    offset of (30) (None unless solved) and the planned internal normal forces."""
-
-    formulation: str
-    status: Status
-    rho: float | None
-    offset: np.ndarray | None
-    normal: np.ndarray | None
-
-
-def plan(hand, obj, q, fingers, settings: dict, formulation: str, solver=None,
-         object_pose=contacts_lib.IDENTITY) -> Plan:
-    """Solve (29) or (6) at posture q; the offset q_d - q of (30) and the normal
-    components of the internal contact forces E gamma*."""
-    touch = contacts_lib.posture_contacts(hand, jnp.asarray(q), obj, fingers, settings["model"],
-                                          object_pose=object_pose)
-    problem = contacts_lib.grasp_problem(touch.contacts, hand,
-                                         **{**settings, "formulation": formulation},
-                                         with_stiffness=True)
-    solution = solve(problem, solver=solver)
-    status = solution.statuses[0]
-    if status not in (Status.GRASPABLE, Status.CANNOT_GRASP):
-        return Plan(formulation, status, None, None, None)
-    internal = np.asarray(solution.readout.internal_wrenches)[:, :3]
-    normal = np.sum(internal * np.asarray(touch.contacts.normal), axis=1)
-    return Plan(formulation, status, float(solution.rho),
-                np.asarray(solution.readout.desired_posture_offset), normal)
-
-
-def fingertip_bodies(hand, fingers) -> tuple:
-    """The fingertip body names of `fingers` (their contact forces are reported)."""
-    return tuple(hand.mj.body(b).name for b in np.asarray(hand.tip_body)[list(fingers)])
-
-
-def perturbation_of(settings: dict) -> simulate.Perturbation:
-    """Trial perturbations within the grasp settings' P_max and CM box."""
-    return simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
-                                 cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
-
-
-def scene_for(hand, hand_xml: str, obj, fingers, settings: dict, model: str,
-              schedule: simulate.Schedule, collide: str,
-              object_pose=contacts_lib.IDENTITY) -> simulate.Scene:
-    """The trial scene of grasp settings (keyword arguments of
-    contacts.grasp_problem) for one contact model."""
-    if tuple(settings.get("gravity", (0.0, -1.0, 0.0))) != (0.0, -1.0, 0.0):
-        raise ValueError("gravity: the simulated scene lifts against -y; expected 0,-1,0")
-    return simulate.build_scene(hand_xml, obj, hand.joint_names, fingertip_bodies(hand, fingers),
-                                model=model, load=settings.get("load", 1.0),
-                                mu_s=settings.get("mu_s", 0.3), mu_m=settings.get("mu_m", 0.1),
-                                timestep=schedule.timestep, collide=collide,
-                                object_pose=(np.asarray(object_pose.position),
-                                             np.asarray(object_pose.quat)))
 
 
 def input_settings(proposed: Plan, conventional: Plan, scales=SCALES) -> list[tuple]:
@@ -115,7 +56,7 @@ def agreement(first: simulate.Outcomes, second: simulate.Outcomes) -> dict:
             "fraction": float(np.mean(same)) if same else None,
             "pairs": {f"{a}->{b}": int(sum(1 for x, y in zip(first.group, second.group)
                                           if (x, y) == (a, b)))
-                      for a in GROUPS for b in GROUPS
+                      for a in simulate.GROUPS for b in simulate.GROUPS
                       if any((x, y) == (a, b) for x, y in zip(first.group, second.group))}}
 
 
@@ -129,9 +70,9 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
     forces against the plan; with check_c > 0 the first check_c trials of every
     setting rerun in MuJoCo C and the group agreement. settings: keyword
     arguments of contacts.grasp_problem (its `model` is replaced per model)."""
-    perturbation = perturbation_of(settings)
+    perturbation = plans_lib.perturbation_of(settings)
     load = settings.get("load", 1.0)
-    tips = fingertip_bodies(hand, fingers)
+    tips = plans_lib.fingertip_bodies(hand, fingers)
     out = {"engine": engine, "trials_per_setting": trials, "seed": seed, "load_N": load,
            "p_max_m": perturbation.p_max, "cm_box_m": list(perturbation.cm_box),
            "schedule": dataclasses.asdict(schedule), "collide": collide,
@@ -141,11 +82,12 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
     start = time.perf_counter()
     for model in models:
         model_settings = {**settings, "model": model}
-        proposed = plan(hand, obj, q, fingers, model_settings, "uncertain", solver, object_pose)
-        conventional = plan(hand, obj, q, fingers, model_settings, "conventional", solver,
-                            object_pose)
-        scene = scene_for(hand, hand_xml, obj, fingers, settings, model, schedule, collide,
-                          object_pose)
+        proposed = plans_lib.plan(hand, obj, q, fingers, model_settings, "uncertain", solver,
+                               object_pose)
+        conventional = plans_lib.plan(hand, obj, q, fingers, model_settings, "conventional",
+                                   solver, object_pose)
+        scene = plans_lib.scene_for(hand, hand_xml, obj, fingers, settings, model, schedule,
+                                 collide, object_pose)
         entry = {"plans": {p.formulation: {"status": p.status.label, "rho": p.rho,
                                            "saturated": p.rho is not None and p.rho > 1.0,
                                            "planned_normal_N": None if p.normal is None
@@ -186,7 +128,7 @@ def format_table(record: dict) -> str:
             lines.append(f"{model:5s} plan {formulation:13s} {p['status']:20s} rho* {rho}"
                          + (" (torques saturate: rho* > 1)" if p["saturated"] else ""))
         for s in entry["settings"]:
-            counts = " ".join(f"{g} {s['counts'][g]:3d}" for g in GROUPS)
+            counts = " ".join(f"{g} {s['counts'][g]:3d}" for g in simulate.GROUPS)
             extra = ""
             if "c_engine" in s:
                 c = s["c_engine"]
@@ -208,7 +150,7 @@ def plot(record: dict, path) -> None:
     for ax, model in zip(axes[0], models):
         rows = record["models"][model]["settings"]
         bottom = np.zeros(len(rows))
-        for g in GROUPS:
+        for g in simulate.GROUPS:
             values = np.array([r["counts"][g] for r in rows])
             ax.bar(range(len(rows)), values, bottom=bottom, color=colors[g], label=g)
             bottom += values

@@ -113,25 +113,6 @@ def _factor_jvp(primals, tangents):
     return (pinv, E, full_rank), (dpinv, dE, np.zeros((), jax.dtypes.float0))
 
 
-def null_space(G):
-    """Orthonormal basis E (nc r, nc r - 6) of null(G), with G E = 0, E^T E = I,
-    and whether G has full row rank 6 (else the contact set cannot balance
-    every external wrench and is reported as invalid input). From `factor`."""
-    factors = factor(G)
-    return factors.null_basis, factors.full_rank
-
-
-def null_basis(G):
-    """E of `factor` (with its derivative dE = -G+ dG E)."""
-    return factor(G).null_basis
-
-
-def pseudo_inverse(G):
-    """Moore-Penrose pseudo-inverse G+ (nc r, 6) of any G (library SVD; the
-    pipeline takes G+ from `factor`, equal for a G of full row rank)."""
-    return jnp.linalg.pinv(G)
-
-
 def block_diagonal(rows):
     """Place per-contact rows (nc, R, r) into stacked-wrench rows (nc, R, nc r)."""
     nc, _, r = rows.shape

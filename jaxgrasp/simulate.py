@@ -1,4 +1,4 @@
-"""Simulated grasp trials (issue 7): the hand MJCF, the object, a table, the
+"""Simulated grasp trials: the hand MJCF, the object, a table, the
 compliance controller (1) with the desired posture of (30), close - settle - lift -
 hold, and outcome groups A-D as in the paper's Fig. 7; batched in MuJoCo MJX
 (vmapped over trials, in chunks) and, for checking, the same model and inputs in
@@ -78,6 +78,7 @@ TILT_DEG = 5.0
 SECTIONS = 256
 COLLIDE = ("fingertips", "all")
 ENGINES = ("mjx", "c")
+GROUPS = "ABCD"  # the outcome groups of `classify`
 
 
 @dataclasses.dataclass(frozen=True)

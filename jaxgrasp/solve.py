@@ -20,6 +20,7 @@ from . import lanes as lane_lib
 from . import margins as margins_lib
 from . import programs
 from .lp import HiGHS, LPSolution, LPStatus
+from .lp import base as lp_base
 from .program import GraspProgram, build_program
 from .types import LP, Array, GraspProblem, Status, pytree_dataclass, static_field
 
@@ -176,8 +177,7 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     # not finish (or, in float32, misread as infeasible) is re-solved by the
     # float64 IPM.
     again = mask & (p1_status != LPStatus.OPTIMAL)
-    chosen = solver.choose(phase1) if hasattr(solver, "choose") else solver
-    if np.any(again) and not getattr(chosen, "answers_are_final", False):
+    if np.any(again) and not getattr(lp_base.chosen(solver, phase1), "answers_are_final", False):
         from .lp import IPM
         p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
                          mask=again)
@@ -361,7 +361,7 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     if warm_start is not None:
         start = {"x0": np.nan_to_num(np.asarray(warm_start.lp.x)),
                  "y0": np.nan_to_num(np.asarray(warm_start.lp.y))}
-    chosen = solver.choose(program.lp) if hasattr(solver, "choose") else solver
+    chosen = lp_base.chosen(solver, program.lp)
     lp_solution = solver.solve(program.lp, mask=mask, **start)
     clock.step("solve", lp_solution)
     lp_status = np.asarray(lp_solution.status)

@@ -2,7 +2,7 @@
 `jaxgrasp rank` and `jaxgrasp search`).
 
 For every selected record (a posture q of the given fingers), the inputs of (29)
-are planned at q (the desired posture of (30), `fig7.plan`), then `trials`
+are planned at q (the desired posture of (30), `plans.plan`), then `trials`
 seeded trials (trial 0 unperturbed; the others with the object displaced up to
 P_max, its weight within the load and its CM within the CM box; the same draws
 for every grasp, so grasps are compared on equal trials) run through one batched
@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import contacts as contacts_lib
-from . import fig7, simulate
+from . import plans as plans_lib
+from . import simulate
 
 
 def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], selected, *,
@@ -26,14 +27,14 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
     """rows with a "simulation" entry each (module docstring); `selected`: the
     positions in rows to simulate."""
     settings = {**settings, "formulation": "uncertain"}
-    perturbation = fig7.perturbation_of(settings)
+    perturbation = plans_lib.perturbation_of(settings)
     load = settings.get("load", 1.0)
     chosen, plans, batches = [], [], []
     for i, row in enumerate(rows):
         if i not in selected:
             continue
         q = np.asarray(row["q"], float)
-        p = fig7.plan(hand, obj, q, fingers, settings, "uncertain", solver, object_pose)
+        p = plans_lib.plan(hand, obj, q, fingers, settings, "uncertain", solver, object_pose)
         chosen.append(i)
         plans.append(p)
         if p.offset is not None:
@@ -43,7 +44,7 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
         return out
     outcomes = None
     if batches:
-        scene = fig7.scene_for(hand, hand_xml, obj, fingers, settings, settings["model"],
+        scene = plans_lib.scene_for(hand, hand_xml, obj, fingers, settings, settings["model"],
                                schedule, collide, object_pose)
         inputs = simulate.TrialInputs(*(np.concatenate([getattr(b, f) for b in batches])
                                         for f in ("q", "q_desired", "object_offset", "weight",
@@ -59,7 +60,7 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
         else:
             groups = outcomes.group[start:start + trials]
             status = outcomes.status[start:start + trials]
-            counts = {g: groups.count(g) for g in fig7.GROUPS}
+            counts = {g: groups.count(g) for g in simulate.GROUPS}
             counts["unstable"] = status.count("unstable")
             entry.update(group=groups[0], counts=counts,
                          lifted=(counts["A"] + counts["B"]) / trials)
@@ -74,5 +75,5 @@ def summary(rows: list[dict]) -> dict:
     planned = [s for s in sims if s["counts"] is not None]
     return {"simulated": len(sims), "not_planned": len(sims) - len(planned),
             "unperturbed_groups": {g: sum(1 for s in planned if s["group"] == g)
-                                   for g in fig7.GROUPS},
+                                   for g in simulate.GROUPS},
             "mean_lifted": float(np.mean([s["lifted"] for s in planned])) if planned else None}

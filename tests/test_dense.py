@@ -140,6 +140,23 @@ def test_spectral_norm_closed_form_derivative(shape):
     np.testing.assert_allclose(tangent, np.sum(grad * E, axis=(1, 2)), rtol=1e-12, atol=1e-15)
 
 
+def test_derivatives_through_sweeps_trace_the_plain_norm():
+    """Within dense.derivatives_through_sweeps, spectral_norm's derivative is
+    autodiff through the sweeps (a different program from the closed form,
+    the same value to rounding), and outside it is the closed form again."""
+    X = jnp.asarray(np.random.default_rng(3).normal(size=(4, 3)))
+
+    def program(f):
+        return str(jax.make_jaxpr(jax.grad(f))(X))
+
+    with dense.derivatives_through_sweeps():
+        inside = program(dense.spectral_norm)
+        grad_inside = jax.grad(dense.spectral_norm)(X)
+    assert inside == program(dense.spectral_norm_plain)
+    assert program(dense.spectral_norm) == program(dense.spectral_norm_closed_form) != inside
+    np.testing.assert_allclose(grad_inside, jax.grad(dense.spectral_norm)(X), atol=1e-12)
+
+
 @pytest.mark.parametrize("shape", [(3, 3), (3, 2), (2, 4)])
 def test_norms_of_a_matrix_with_a_nan_are_nan(shape):
     """A NaN entry gives a NaN norm and derivative, never the 0 of a zero matrix

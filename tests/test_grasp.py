@@ -37,12 +37,13 @@ def test_null_space_and_pseudo_inverse(model, nc, make_problem):
     problem = make_problem(2, model=model, num_contacts=nc)
     model = ContactModel(model)
     G = grasp.grasp_matrix(problem.contacts.position, problem.contacts.normal, model)
-    E, full_rank = grasp.null_space(G)
+    factors = grasp.factor(G)
+    E, full_rank = factors.null_basis, factors.full_rank
     assert bool(full_rank)
     assert E.shape == (nc * model.wrench_dim, nc * model.wrench_dim - 6)
     np.testing.assert_allclose(G @ E, 0.0, atol=1e-12)
     np.testing.assert_allclose(E.T @ E, np.eye(E.shape[1]), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(grasp.pseudo_inverse(G)), np.linalg.pinv(np.asarray(G)),
+    np.testing.assert_allclose(np.asarray(factors.pinv), np.linalg.pinv(np.asarray(G)),
                                atol=1e-10)
 
 
@@ -50,7 +51,7 @@ def test_collinear_contacts_are_rank_deficient():
     # Three point contacts on one line cannot resist a moment about that line.
     position = jnp.array([[-0.04, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.0, 0.0]])
     normal = jnp.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-    _, full_rank = grasp.null_space(grasp.grasp_matrix(position, normal, ContactModel.FPC))
+    full_rank = grasp.factor(grasp.grasp_matrix(position, normal, ContactModel.FPC)).full_rank
     assert not bool(full_rank)
 
 
@@ -98,5 +99,5 @@ def test_factor_derivatives_match_finite_differences(model, make_problem):
     central = float((f(G + h * dG) - f(G - h * dG)) / (2 * h))
     np.testing.assert_allclose(directional, central, rtol=1e-6)
     # The basis moves with null(G) and does not rotate within it: E^T dE = 0.
-    E, dE = jax.jvp(grasp.null_basis, (G,), (jnp.asarray(dG),))
+    E, dE = jax.jvp(lambda G: grasp.factor(G).null_basis, (G,), (jnp.asarray(dG),))
     np.testing.assert_allclose(E.T @ dE, 0.0, atol=1e-10)

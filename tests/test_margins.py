@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp import margins as margins_lib
-from jaxgrasp import table2
-from jaxgrasp.grasp import grasp_matrix, pseudo_inverse
+from jaxgrasp.grasp import grasp_matrix
 from jaxgrasp.types import ContactModel
 
 
@@ -26,7 +25,7 @@ def test_margins_match_numpy_reference(model, make_problem):
     model_e = ContactModel(model)
     G = np.asarray(grasp_matrix(c.position, c.normal, model_e))
     Gp = np.linalg.pinv(G)
-    m = margins_lib.compute_margins(problem, pseudo_inverse(jnp.asarray(G)))
+    m = margins_lib.compute_margins(problem, jnp.linalg.pinv(jnp.asarray(G)))
     r = model_e.wrench_dim
     p_obj, p_fin = float(problem.p_max_object), float(problem.p_max_finger)
     mu = float(problem.mu_s)

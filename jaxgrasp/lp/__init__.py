@@ -6,6 +6,7 @@ immutable configuration objects; `SOLVERS` maps the CLI names to them.
 """
 
 from .auto import Auto
+from .base import ChoosingSolver, LaneSolver, Solver
 from .fused import FusedIPM
 from .highs import HiGHS
 from .ipm import IPM
@@ -29,4 +30,5 @@ def get_solver(name: str, field: str = "solver"):
         raise ValueError(f"{field}: expected one of {sorted(SOLVERS)}, got {name!r}") from None
 
 
-__all__ = ["Auto", "FusedIPM", "IPM", "PDHG", "HiGHS", "LPSolution", "LPStatus", "SOLVERS", "get_solver"]
+__all__ = ["Auto", "ChoosingSolver", "FusedIPM", "HiGHS", "IPM", "LPSolution", "LPStatus", "LaneSolver",
+           "PDHG", "SOLVERS", "Solver", "get_solver"]

@@ -30,11 +30,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .. import dense
-from .ipm import IPM, IPMLane, _start_batch
-from .solution import LPSolution
+from .ipm import IPM, IPMLane
 
 # Per-lane scalars of the iterate, packed as the columns of one (lanes, 8) array.
 _SCALARS = ("iterations", "status", "done", "primal_residual", "dual_residual", "gap",

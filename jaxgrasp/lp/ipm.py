@@ -31,7 +31,7 @@ import numpy as np
 
 from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
 from .. import dense, lanes
-from .pdhg import prepare
+from .scaling import prepare
 from .polish import RATIOS, polish
 from .solution import LPSolution, LPStatus
 

@@ -43,24 +43,10 @@ import numpy as np
 
 from .. import devices, lanes
 from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
+from .ipm import IPM
 from .polish import polish
+from .scaling import Scaled, prepare
 from .solution import LPSolution, LPStatus
-
-
-@pytree_dataclass
-class Scaled:
-    """One lane's LP after diagonal scaling, with what is needed to unscale."""
-
-    A: Array  # (m, n) D_r A D_c
-    b: Array  # (m,) D_r b
-    c: Array  # (n,) D_c c
-    lower: Array  # (n,) l / D_c
-    upper: Array  # (n,) u / D_c
-    row_scale: Array  # (m,) D_r
-    col_scale: Array  # (n,) D_c
-    step: Array  # () eta = 0.998 / ||A~||_2
-    b_norm: Array  # () ||b||_2 of the unscaled LP
-    c_norm: Array  # () ||c||_2 of the unscaled LP
 
 
 @pytree_dataclass
@@ -84,42 +70,6 @@ class State:
     dual_residual: Array
     gap: Array
     polished: Array  # bool: x_last, y_last are an accepted polished vertex
-
-
-def _safe_inv_sqrt(v):
-    return jnp.where(v > 0, 1.0 / jnp.sqrt(jnp.where(v > 0, v, 1.0)), 1.0)
-
-
-def prepare(lp: LP, lower, upper, ruiz_iters: int, power_iters: int) -> Scaled:
-    """Ruiz + Pock-Chambolle scaling and the power-iteration step size of one lane."""
-    A, b, c = lp.A, lp.b, lp.c
-    m, n = A.shape
-    row = jnp.ones(m, A.dtype)
-    col = jnp.ones(n, A.dtype)
-
-    def ruiz(_, scales):
-        row, col = scales
-        As = jnp.abs(A) * row[:, None] * col[None, :]
-        return (row * _safe_inv_sqrt(As.max(axis=1)), col * _safe_inv_sqrt(As.max(axis=0)))
-
-    row, col = jax.lax.fori_loop(0, ruiz_iters, ruiz, (row, col))
-    As = jnp.abs(A) * row[:, None] * col[None, :]
-    row = row * _safe_inv_sqrt(As.sum(axis=1))
-    col = col * _safe_inv_sqrt(As.sum(axis=0))
-    As = A * row[:, None] * col[None, :]
-
-    v0 = jnp.cos(jnp.arange(n, dtype=A.dtype) * 1.7 + 0.3)  # fixed, generic start
-
-    def power(_, v):
-        w = As.T @ (As @ v)
-        return w / jnp.maximum(jnp.linalg.norm(w), jnp.finfo(A.dtype).tiny)
-
-    v = jax.lax.fori_loop(0, power_iters, power, v0 / jnp.linalg.norm(v0))
-    norm = jnp.sqrt(jnp.linalg.norm(As.T @ (As @ v)))
-    step = 0.998 / jnp.maximum(norm, jnp.finfo(A.dtype).eps)
-    return Scaled(A=As, b=b * row, c=c * col, lower=lower / col, upper=upper / col,
-                  row_scale=row, col_scale=col, step=step,
-                  b_norm=jnp.linalg.norm(b), c_norm=jnp.linalg.norm(c))
 
 
 def _operator(s: Scaled, x, y, omega):
@@ -405,7 +355,6 @@ class PDHG:
             crossed = mask & ~np.asarray(polished) & (
                 np.asarray(status) == int(LPStatus.NOT_CONVERGED))
         if crossed.any():
-            from .ipm import IPM
             # The rescue runs in the widest float available: an IPM squares
             # condition numbers, and float32 is not enough for it.
             wide = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32

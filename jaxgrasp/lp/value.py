@@ -19,11 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import LP
+from .base import LaneSolver
 from .solution import LPSolution, LPStatus
 
 
 def _solve(solver, lp: LP) -> LPSolution:
-    if hasattr(solver, "solve_lane"):
+    if isinstance(solver, LaneSolver):
         return solver.solve_lane(lp)
 
     def host(c, A, b):
