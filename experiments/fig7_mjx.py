@@ -1,4 +1,4 @@
-"""The paper's Fig. 7 experiment in MuJoCo MJX (issue 7), checked against MuJoCo C.
+"""The paper's Fig. 7 experiment in MuJoCo MJX, checked against MuJoCo C.
 
     python experiments/fig7_mjx.py [--trials 100] [--seed 0] [--check-c 100]
         [--chunk-size 50] [--engine mjx|c] [--out experiments/results/fig7]

@@ -1,5 +1,5 @@
 """Posture search over the friction-infeasible and over-limit candidates of 2048
-sampled grasps (issue 6 (b)): `jaxgrasp search --config configs/search.toml`.
+sampled grasps: `jaxgrasp search --config configs/search.toml`.
 
     python experiments/search.py [--n 2048] [--steps 200] [--restart]
 

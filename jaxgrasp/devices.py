@@ -15,7 +15,7 @@ forces 4 CPU devices and checks this).
   out = unpad(out, n)
 
 Multi-host runs (jax.distributed) split chunks between processes, each of
-which shards its own chunks over its local devices (docs/reference.md, "Sweeps").
+which shards its own chunks over its local devices (docs/sweeps.md).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The paper's Fig. 6: largest supportable load against the largest CM deviation.
 
 Sec. V-A: the REWS is the zero wrench and W [0, -1, 0, +-P_CM, 0, +-P_CM]
-(NOTES.md), i.e. a load W along -y with a CM box of half-widths (P_CM, 0, P_CM)
+(docs/paper.md), i.e. a load W along -y with a CM box of half-widths (P_CM, 0, P_CM)
 (rews.load_vertices). Every row of (29) is positively homogeneous in (W, gamma)
-(NOTES.md), so rho*(W) = W rho*(1 N) and the largest supportable load is
+(docs/paper.md), so rho*(W) = W rho*(1 N) and the largest supportable load is
 W_max = 1 / rho*(1 N): one LP per point (P_max, P_CM), no bisection. A point
 whose LP is friction-infeasible at 1 N is infeasible at every W > 0: W_max = 0
 (its status says so). Points that are not solved (invalid input, solver not

@@ -1,7 +1,7 @@
 """Contact frames: inward normal n, first tangent t1, second tangent t2 = n x t1.
 
 The default t1 is normalize(n x up) with up = +y, or +x when n is (near) +-y
-(NOTES.md: with this choice one edge of the Table II friction pyramids points
+(docs/paper.md: with this choice one edge of the Table II friction pyramids points
 along gravity, which is what the paper's conventional C3 force shows).
 """
 

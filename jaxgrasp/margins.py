@@ -1,4 +1,4 @@
-"""The uncertainty margins of Sec. IV, read as NOTES.md says: (9), (10), (18), (19), (26), (28).
+"""The uncertainty margins of Sec. IV, read as docs/paper.md says: (9), (10), (18), (19), (26), (28).
 
 All quantities are per contact (ij -> one index c, its finger known from the
 joint mask). P° = p_max_object, P^F = p_max_finger.

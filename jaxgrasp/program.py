@@ -11,14 +11,14 @@ where |phi| is the vector of soft-finger moment magnitudes that n_mu^T w_c of
 - friction (20): a . (w_c - Delta_w_max,c (n_mu^T w_c) [n_c; 0]) >= 0 for each
   row a of V_eq (mu_eq, mu_m,eq of (19)); conventional (6.2): a . w_c >= 0, V.
 - normal force (29.5) / (6.3): n_c . f_c >= 0.
-- torque (29.2) with (28) [sign fixed as in NOTES.md]:
+- torque (29.2) with (28) [sign fixed as in docs/paper.md]:
   +-tau_k(w) + Delta tau_k(w) <= rho tau_max,k; conventional: +-tau_k <= rho tau_max,k.
 
 The |phi| terms are exact either by sign enumeration (beta . |phi| =
 max over s in {+-1}^nc of (beta * s) . phi, so each row becomes 2^nc linear
 rows) or by auxiliary variables u >= +-phi (the rows push u down to |phi|).
 
-Collapse (NOTES.md): substituting (7), a row reads (alpha E) gamma + rho_coef
+Collapse (docs/paper.md): substituting (7), a row reads (alpha E) gamma + rho_coef
 rho <= -alpha . (-G+ w_vl), the same left side for every vertex l, so the n_rew
 copies collapse into one row with right-hand side min over l. `build_program`
 returns that collapsed LP (sign enumeration); `per_vertex_lp` builds the

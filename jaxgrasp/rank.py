@@ -3,7 +3,7 @@ and the conventional rho* of (6) beside them.
 
 Scores per candidate (all batched):
   rho_uncertain: rho* of (29) at the settings' load; the ranking key (lower is better);
-  max_load_N: the largest supportable load, settings' load / rho* (homogeneity, NOTES.md);
+  max_load_N: the largest supportable load, settings' load / rho* (homogeneity, docs/paper.md);
   max_cm_mm: the largest CM box half-width (x and z, as in Sec. V-A) at the settings'
     load with rho <= 1 (the capacity LP, `capacity.cm_directions`);
   rho_conventional: rho* of (6) for the same contacts.

@@ -1,6 +1,6 @@
 """Table II of the paper: the contact wrenches for the 38 mm cylinder, four ways.
 
-Layout (Sec. V, NOTES.md): cylinder of radius 38 mm, axis along y, gravity
+Layout (Sec. V, docs/paper.md): cylinder of radius 38 mm, axis along y, gravity
 -y, the hand approaching from +y. C1 at (-r, 0, 0), C2 at r(cos 30, 0, -sin 30),
 C3 at r(cos 30, 0, sin 30), normals into the object. Load 1 N, perfect CM,
 P°max = P^Fmax = 3 mm, mu_s = 0.3, mu_m = 0.1 m, 8 facets, torque limits
@@ -9,7 +9,7 @@ P°max = P^Fmax = 3 mm, mu_s = 0.3, mu_m = 0.1 m, 8 facets, torque limits
 The columns are the internal wrenches E gamma* of (29) ("proposed") and (6)
 ("normal"), for FPC and soft finger. rho depends on the hand: the paper's
 hand kinematics are unpublished, so we use the calibrated MJCF STAND-IN
-`configs/hands/kanazawa_standin.xml` (thumb on C1, index on C2, middle on C3,
+`jaxgrasp/data/hands/kanazawa_standin.xml` (thumb on C1, index on C2, middle on C3,
 posture from its "table2" keyframe).
 """
 
@@ -33,7 +33,7 @@ MU_S, MU_M = 0.3, 0.1
 FACETS = 8
 
 # The paper's Table II (internal wrenches [fx, fy, fz(, phi)] per contact, and rho).
-# Soft/proposed C1 fz printed as 0.535 is a typo for 0.053 (NOTES.md).
+# Soft/proposed C1 fz printed as 0.535 is a typo for 0.053 (docs/paper.md).
 PAPER = {
     ("fpc", "uncertain"): {"wrenches": [[3.127, 0, 0], [-1.563, 0, 0.9027], [-1.5634, 0, -0.9027]],
                            "rho": 0.59},
@@ -163,7 +163,7 @@ def format_table(result: dict) -> str:
         cells.append(f"{mine:>13}{entry['paper']['rho']:>13.4f}")
     lines.append(f"{'rho':>8}" + "".join(cells))
     lines += ["", "Note: rho depends on the hand, and ours is a STAND-IN: the paper's Kanazawa Hand",
-              "kinematics are unpublished, so configs/hands/kanazawa_standin.xml (4 fingers,",
+              "kinematics are unpublished, so jaxgrasp/data/hands/kanazawa_standin.xml (4 fingers,",
               "12 joints, 0.805 / 0.232 N m) has dimensions fitted to the paper's four rho values",
               "(experiments/calibrate_standin.py). The FPC 'proposed' forces do not depend on",
               "the hand and should match the paper's to < 0.5 %."]

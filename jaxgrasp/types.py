@@ -61,7 +61,7 @@ class Formulation(str, enum.Enum):
 
 
 class NmuFriction(str, enum.Enum):
-    """Friction coefficient used inside n_mu of (18) (NOTES.md)."""
+    """Friction coefficient used inside n_mu of (18) (docs/paper.md)."""
 
     EQUIVALENT = "equivalent"  # mu_eq of (19): reproduces Table II
     ORIGINAL = "original"  # mu_s as printed

@@ -23,7 +23,7 @@ def test_default_frame_is_orthonormal_right_handed(normal):
 
 
 def test_table2_c3_frame_puts_t2_along_gravity():
-    # C3 at r(cos 30, 0, sin 30): t1 = n x y, t2 = n x t1 = -y (NOTES.md).
+    # C3 at r(cos 30, 0, sin 30): t1 = n x y, t2 = n x t1 = -y (docs/paper.md).
     n = -np.array([np.cos(np.pi / 6), 0.0, np.sin(np.pi / 6)])
     _, t1, t2 = frame(n)
     np.testing.assert_allclose(t1, [0.5, 0.0, -np.cos(np.pi / 6)], atol=1e-12)

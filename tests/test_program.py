@@ -191,7 +191,7 @@ def test_negative_or_non_finite_scalar_data_is_invalid_input(make_problem, field
 
 
 def test_table2_fpc_proposed_internal_forces():
-    """Hand-independent (NOTES.md): within 0.5 % of the paper's forces."""
+    """Hand-independent (docs/paper.md): within 0.5 % of the paper's forces."""
     solution = solve(table2.table2_problem("fpc", "uncertain"))
     ours = np.asarray(solution.readout.internal_wrenches)
     paper = np.array(table2.PAPER[("fpc", "uncertain")]["wrenches"])
