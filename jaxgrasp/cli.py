@@ -364,8 +364,10 @@ def _problem_settings(args) -> dict:
     for option in ("mu_m", "p_max_object", "p_max_finger"):  # P_max = 0: no uncertainty
         if not (math.isfinite(getattr(args, option)) and getattr(args, option) >= 0):
             raise UsageError(f"{_opt(args, option)}: expected a number >= 0")
-    if args.facets < 3:
-        raise UsageError(f"{_opt(args, 'facets')}: expected an integer >= 3")
+    from .case import MAX_FACETS
+
+    if not 3 <= args.facets <= MAX_FACETS:
+        raise UsageError(f"{_opt(args, 'facets')}: expected an integer from 3 to {MAX_FACETS}")
     gravity = _floats(args.gravity, _opt(args, "gravity"), 3)
     if not any(gravity):
         raise UsageError(f"{_opt(args, 'gravity')}: expected a nonzero direction")

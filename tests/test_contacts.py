@@ -275,6 +275,8 @@ def test_case_command_round_trip_matches_table2(tmp_path, capsys):
      "--p-max-object: expected a number >= 0"),
     (["--keyframe", "table2", "--p-max-finger", "inf"], "--p-max-finger: expected a number >= 0"),
     (["--keyframe", "table2", "--load", "nan"], "--load: expected a positive number"),
+    (["--keyframe", "table2", "--facets", "2"], "--facets: expected an integer from 3 to 64"),
+    (["--keyframe", "table2", "--facets", "65"], "--facets: expected an integer from 3 to 64"),
     (["--keyframe", "table2", "--cm-box", "nan,0,0"],
      "--cm-box: expected finite numbers, got 'nan,0,0'"),
     (["--keyframe", "table2", "--gravity", "inf,1,0"], "--gravity: expected finite numbers"),
