@@ -5,7 +5,7 @@
 
 `jaxgrasp.solve` solves the lanes that need phase 1, the lanes an IPM round
 left running and the lanes the first polish ratio did not finish as padded
-sub-batches (`jaxgrasp.lanes`). Each new sub-batch size compiles the solver's
+sub-batches (`jaxgrasp.runtime.lanes`). Each new sub-batch size compiles the solver's
 graphs; `lanes.MIN_SUB_BATCH` merges the small sizes. This script runs the
 benchmark's end to end (`bench_pipeline.py`: postures of the stand-in hand ->
 contacts -> LP (29) -> `solve` with --solver, one of that benchmark's
@@ -47,7 +47,9 @@ def worker(args):
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxgrasp import contacts, lanes, objects, table2
+    from jaxgrasp.robot import contacts, objects
+    from jaxgrasp.runtime import lanes
+    from jaxgrasp.paper import table2
     from jaxgrasp.solve import solve
 
     # Checked here, before the postures are made: the parent does not import jaxgrasp.

@@ -50,7 +50,9 @@ def worker(part):
     import numpy as np
 
     import jaxgrasp
-    from jaxgrasp import contacts, search, table2
+    from jaxgrasp.robot import contacts
+    from jaxgrasp.planning import search
+    from jaxgrasp.paper import table2
 
     compiles = []
     jax.monitoring.register_event_duration_secs_listener(
@@ -85,7 +87,7 @@ def worker(part):
             call(name, run)
     elif part == "sensitivity":
         from jaxgrasp import cli
-        from jaxgrasp.case import decode, parse_case
+        from jaxgrasp.io.case import decode, parse_case
         from jaxgrasp.lp import HiGHS
 
         lines = (ROOT / "configs" / "cases" / "table2_all.jsonl").read_text().splitlines()

@@ -30,10 +30,11 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgrasp import rews, table2  # noqa: E402
+from jaxgrasp.core import rews  # noqa: E402
+from jaxgrasp.paper import table2
 from jaxgrasp.lp import IPM, PDHG, HiGHS  # noqa: E402
-from jaxgrasp.program import build_program  # noqa: E402
-from jaxgrasp.types import LP  # noqa: E402
+from jaxgrasp.core.program import build_program  # noqa: E402
+from jaxgrasp.core.types import LP  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -111,7 +112,7 @@ class _Result:
 
 
 def main():
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -172,7 +172,7 @@ def single_lp_steps(repeats: int) -> list[dict]:
 
     jax.config.update("jax_enable_x64", True)
     import jaxgrasp
-    from jaxgrasp.case import decode, parse_case
+    from jaxgrasp.io.case import decode, parse_case
 
     jaxgrasp.enable_cache()
     out = []

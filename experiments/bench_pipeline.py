@@ -59,14 +59,17 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgrasp import candidates, contacts, dense, grasp, margins, objects, program, table2  # noqa: E402
-from jaxgrasp import hand as hand_lib  # noqa: E402
+from jaxgrasp.planning import candidates  # noqa: E402
+from jaxgrasp.core import dense, grasp, margins, program
+from jaxgrasp.paper import table2
+from jaxgrasp.robot import contacts, objects
+from jaxgrasp.robot import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp import ipm as ipm_lib  # noqa: E402
 from jaxgrasp.lp.fused import FusedIPM  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
-from jaxgrasp.types import Status, filled_bounds, is_free  # noqa: E402
+from jaxgrasp.core.types import Status, filled_bounds, is_free  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -525,7 +528,7 @@ def format_row(row) -> str:
 
 
 def main():
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -37,8 +37,8 @@ import optax  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import standin_mjcf  # noqa: E402
 
-from jaxgrasp import hand as hand_lib  # noqa: E402
-from jaxgrasp import table2  # noqa: E402
+from jaxgrasp.robot import hand as hand_lib  # noqa: E402
+from jaxgrasp.paper import table2  # noqa: E402
 from jaxgrasp.sensitivity import rho_star  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +93,7 @@ def rho_values(hand, q0):
 
 
 def main(argv=None):
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -23,8 +23,9 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxgrasp import candidates, objects  # noqa: E402
-from jaxgrasp import hand as hand_lib  # noqa: E402
+from jaxgrasp.planning import candidates  # noqa: E402
+from jaxgrasp.robot import objects
+from jaxgrasp.robot import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import get_solver  # noqa: E402
 
 OBJECTS = {"cylinder": "cylinder:r=0.038,h=0.025", "puck": "puck"}
@@ -32,7 +33,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main(argv=None):
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -3,7 +3,7 @@
     python experiments/fig6.py [--p-max 0,1,2,3] [--cm-max 20] [--cm-points 201] [--restart]
 
 Writes experiments/results/fig6/fig6.csv, fig6.json, fig6.png and config.toml
-and prints the paper's claims beside ours (jaxgrasp/fig6.py explains the
+and prints the paper's claims beside ours (jaxgrasp/paper/fig6.py explains the
 method). Options given here override the config file; a rerun resumes.
 """
 

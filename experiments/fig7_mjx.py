@@ -5,7 +5,7 @@
 
 The Table II grasp of the stand-in (1 N, P_max = 3 mm), FPC and soft finger:
 proposed (29), conventional (6), conventional at matched strength and scaled by
-1.5 / 2 / 2.5 (jaxgrasp.fig7). Every setting runs --trials seeded trials in
+1.5 / 2 / 2.5 (jaxgrasp.paper.fig7). Every setting runs --trials seeded trials in
 MJX (vmapped, in chunks); the first --check-c of them are rerun in MuJoCo C
 and the group agreement is reported. Writes fig7.json and fig7.png under --out
 and prints the table. The same as `jaxgrasp simulate --keyframe table2 --out DIR`.
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def main():
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

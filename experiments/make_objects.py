@@ -3,7 +3,7 @@
     python experiments/make_objects.py
 
 egg.stl: a hen's-egg shape, 58 mm long along the object frame's y axis (the
-axis convention of jaxgrasp.objects) and about 43 mm across, blunt end at +y.
+axis convention of jaxgrasp.robot.objects) and about 43 mm across, blunt end at +y.
 It is an icosphere (3 subdivisions: 642 vertices, 1280 faces) mapped through
 
     x = b (1 + k t) sx,   y = a t,   z = b (1 + k t) sz,    t = sy,
@@ -11,7 +11,7 @@ It is an icosphere (3 subdivisions: 642 vertices, 1280 faces) mapped through
 for unit-sphere points (sx, sy, sz): a surface of revolution about y with
 profile radius b sqrt(1 - t^2) (1 + k t), a = 29 mm, b = 21 mm, k = 0.12
 (convex for these values). The mesh is then shifted so that its centre of
-mass (uniform density) is the origin: the object frame of jaxgrasp.objects.
+mass (uniform density) is the origin: the object frame of jaxgrasp.robot.objects.
 Binary STL stores float32 vertices; the loaded mesh is what the tests use.
 
 puck.stl: an oval puck sized for the Kanazawa stand-in's Table II workspace

@@ -14,14 +14,14 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxgrasp import table2  # noqa: E402
-from jaxgrasp.case import problem_to_case  # noqa: E402
+from jaxgrasp.paper import table2  # noqa: E402
+from jaxgrasp.io.case import problem_to_case  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def main():
-    from jaxgrasp.programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # the program cache (README): $JAXGRASP_CACHE or ~/.cache/jaxgrasp
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -21,7 +21,8 @@ import numpy as np  # noqa: E402
 import jaxgrasp  # noqa: E402
 
 jaxgrasp.enable_cache()  # the program cache (README)
-from jaxgrasp import contacts, fig6, hand, objects  # noqa: E402
+from jaxgrasp.robot import contacts, hand, objects  # noqa: E402
+from jaxgrasp.paper import fig6
 from jaxgrasp.sensitivity import rho_star  # noqa: E402
 
 OUT = os.environ.get("TOUR_OUT", "experiments/results")
@@ -45,7 +46,7 @@ print("fingertip gaps [m]:", np.asarray(touch.signed_distance))
 
 # %%
 uncertain = contacts.grasp_problem(touch.contacts, h, model="fpc", formulation="uncertain")
-conventional = uncertain.replace(formulation=jaxgrasp.types.Formulation.CONVENTIONAL)
+conventional = uncertain.replace(formulation=jaxgrasp.core.types.Formulation.CONVENTIONAL)
 results = {name: jaxgrasp.solve(p) for name, p in
            [("(29) with uncertainty", uncertain), ("(6) conventional", conventional)]}
 for name, solution in results.items():
@@ -96,7 +97,7 @@ found = fig6.claims(sweep)
 for claim in found:
     print(f"- {claim['claim']}: {claim['measured']} ({claim['holds']})")
 os.makedirs(OUT, exist_ok=True)
-from jaxgrasp.plot import fig6_png  # noqa: E402
+from jaxgrasp.paper.plot import fig6_png  # noqa: E402
 
 figure = os.path.join(OUT, "tour_fig6.png")
 fig6_png(sweep, figure)

@@ -5,16 +5,16 @@ object information uncertainties into consideration" (and the conventional (6))
 for frictional point contacts and soft fingers, batched and differentiable in JAX.
 """
 
-from . import xla_flags as _xla_flags
+from jaxgrasp.runtime import xla_flags as _xla_flags
 
 _xla_flags.apply()  # before JAX starts a backend: see xla_flags.py
 
-from .family import solve_many  # noqa: E402
-from .lp import IPM, PDHG, Auto, FusedIPM, HiGHS, LPSolution, LPStatus, Solver  # noqa: E402
-from .programs import enable_cache  # noqa: E402
-from .solve import GraspSolution, solve  # noqa: E402
-from .types import (LP, ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,  # noqa: E402
-                    Status)
+from jaxgrasp.family import solve_many  # noqa: E402
+from jaxgrasp.lp import IPM, PDHG, Auto, FusedIPM, HiGHS, LPSolution, LPStatus, Solver  # noqa: E402
+from jaxgrasp.runtime.programs import enable_cache  # noqa: E402
+from jaxgrasp.solve import GraspSolution, solve  # noqa: E402
+from jaxgrasp.core.types import (LP, ContactModel, Contacts, Formulation,  # noqa: E402
+                                 GraspProblem, NmuFriction, Status)
 
 __version__ = "0.1.0"
 

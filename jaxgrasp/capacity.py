@@ -35,10 +35,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import margins as margins_lib
-from .lp import HiGHS, LPStatus
-from .program import enumerate_signs, external_part, finite, grasp_terms, program_rows, validity
-from .types import LP, GraspProblem, pytree_dataclass
+from jaxgrasp.core import margins as margins_lib
+from jaxgrasp.lp import HiGHS, LPStatus
+from jaxgrasp.core.program import (enumerate_signs, external_part, finite, grasp_terms,
+                                   program_rows, validity)
+from jaxgrasp.core.types import LP, GraspProblem, pytree_dataclass
 
 T_CAP = 1e6
 # The least supported t above which t = 0 (the case's REWS) counts as unsupported.

@@ -83,7 +83,7 @@ def _cases(path) -> list:
     unreadable, where a .json file is not UTF-8 or larger than a case may be,
     for a .jsonl file larger than MAX_FILE_BYTES and for one with no case.
     """
-    from .case import MAX_CASE_BYTES, CaseError
+    from jaxgrasp.io.case import MAX_CASE_BYTES, CaseError
 
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
@@ -134,7 +134,7 @@ def _cases(path) -> list:
 
 def _parse(text):
     """The GraspProblem of a case's text, or the CaseError of `_cases` or of parsing."""
-    from .case import CaseError, decode, parse_case
+    from jaxgrasp.io.case import CaseError, decode, parse_case
 
     if isinstance(text, CaseError):
         raise text
@@ -195,8 +195,8 @@ def sensitivity_record(sens, status) -> dict | None:
     None where `solve`'s status has no rho*."""
     import numpy as np
 
-    from .sensitivity import derivative_fields
-    from .types import Status
+    from jaxgrasp.sensitivity import derivative_fields
+    from jaxgrasp.core.types import Status
 
     solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
     if not solved:
@@ -224,7 +224,7 @@ def solve_records(problems, solver, sensitivities=False):
     `sensitivity.sensitivity_at`, no second LP solve). A chunk whose solve
     raises (a defect, never expected) gets invalid_input records that say
     so, and the other chunks are solved."""
-    from .family import groups, solve_chunk
+    from jaxgrasp.family import groups, solve_chunk
 
     for family, indices in groups(problems):
         try:
@@ -255,7 +255,7 @@ def solve_all(problems, solver, sensitivities=False) -> list:
 
 @_usage_errors
 def cmd_solve(args) -> int:
-    from .case import CaseError
+    from jaxgrasp.io.case import CaseError
 
     solver = _solver(args.solver)
     try:
@@ -303,7 +303,7 @@ def cmd_solve(args) -> int:
 
 
 def cmd_table2(args) -> int:
-    from . import table2
+    from jaxgrasp.paper import table2
 
     result = table2.reproduce()
     if args.json:
@@ -331,8 +331,8 @@ def _floats(text: str, option: str, count: int | None = None):
 
 def _hand_object_fingers(args):
     """(hand, object, finger indices) named by --hand, --object, --fingers."""
-    from . import hand as hand_lib
-    from . import objects
+    from jaxgrasp.robot import hand as hand_lib
+    from jaxgrasp.robot import objects
 
     try:
         hand = hand_lib.load_hand(args.hand)
@@ -364,7 +364,7 @@ def _problem_settings(args) -> dict:
     for option in ("mu_m", "p_max_object", "p_max_finger"):  # P_max = 0: no uncertainty
         if not (math.isfinite(getattr(args, option)) and getattr(args, option) >= 0):
             raise UsageError(f"{_opt(args, option)}: expected a number >= 0")
-    from .case import MAX_FACETS
+    from jaxgrasp.io.case import MAX_FACETS
 
     if not 3 <= args.facets <= MAX_FACETS:
         raise UsageError(f"{_opt(args, 'facets')}: expected an integer from 3 to {MAX_FACETS}")
@@ -383,7 +383,7 @@ def _object_pose(args):
     """contacts.Pose of the object in the hand's MJCF frame from --object-pose."""
     import numpy as np
 
-    from .contacts import IDENTITY, Pose
+    from jaxgrasp.robot.contacts import IDENTITY, Pose
 
     if args.object_pose is None:
         return IDENTITY
@@ -399,7 +399,7 @@ def _object_pose(args):
 
 def _solver(name: str, where: str = "--solver"):
     """The LP solver named by --solver."""
-    from .lp import get_solver
+    from jaxgrasp.lp import get_solver
 
     try:
         return get_solver(name, where)
@@ -409,7 +409,7 @@ def _solver(name: str, where: str = "--solver"):
 
 def _opt(args, dest: str) -> str:
     """The option's name in messages: its flag, or the config file and field it came from."""
-    from .config import label
+    from jaxgrasp.io.config import label
 
     return label(args, dest)
 
@@ -419,8 +419,8 @@ def cmd_case(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from . import contacts as contacts_lib
-    from .case import problem_to_case
+    from jaxgrasp.robot import contacts as contacts_lib
+    from jaxgrasp.io.case import problem_to_case
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
@@ -453,7 +453,7 @@ def _posture(args, hand):
 
 
 def _hand_mjcf(args) -> str:
-    from . import hand as hand_lib
+    from jaxgrasp.robot import hand as hand_lib
 
     try:
         return hand_lib.mjcf_text(args.hand)
@@ -484,7 +484,7 @@ def _positive(args, *dests):
 def _sampled_candidates(args, command: str, *counts):
     """The set-up of rank and search: (hand, object, fingers, grasp settings,
     solver, candidates.plan of --n contact sets), after checking the options."""
-    from . import candidates
+    from jaxgrasp.planning import candidates
 
     _uncertain_only(args, command)
     hand, obj, fingers = _hand_object_fingers(args)
@@ -516,8 +516,8 @@ def sweep_config(resolved: dict) -> dict:
 def default_out(parser, args) -> str:
     """fig6's default output folder: runs/fig6-<first 8 hex digits of the hash of
     its options>, so that runs of other options never share a folder."""
-    from . import config as config_lib
-    from .sweep import config_hash
+    from jaxgrasp.io import config as config_lib
+    from jaxgrasp.io.sweep import config_hash
 
     digest = config_hash(sweep_config(config_lib.resolved(parser, args, args.command)))
     return os.path.join("runs", f"{args.command}-{digest[:8]}")
@@ -538,8 +538,8 @@ def _simulate_options(p):
 
 def _simulate_survivors(args, hand, obj, fingers, settings, rows, survives, rho_key):
     """rows with their "simulation" entries when --simulate (survivors.check), else rows."""
-    from . import survivors
-    from .progress import bar
+    from jaxgrasp.sim import survivors
+    from jaxgrasp.io.progress import bar
 
     if not args.simulate:
         return rows, None
@@ -570,8 +570,8 @@ def _sweep(args, items, work, label: str, results_name: str):
     """Run `work` over `items` resumably in args.out (sweep.run); saves config.toml."""
     from pathlib import Path
 
-    from . import config as config_lib
-    from . import sweep
+    from jaxgrasp.io import config as config_lib
+    from jaxgrasp.io import sweep
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -599,7 +599,7 @@ def _sweep(args, items, work, label: str, results_name: str):
 def cmd_candidates(args) -> int:
     from collections import Counter
 
-    from . import candidates
+    from jaxgrasp.planning import candidates
 
     hand, obj, fingers = _hand_object_fingers(args)
     settings = _problem_settings(args)
@@ -630,7 +630,7 @@ def cmd_candidates(args) -> int:
 
 @_usage_errors
 def cmd_fig6(args) -> int:
-    from . import fig6
+    from jaxgrasp.paper import fig6
 
     p_max = _floats(args.p_max, _opt(args, "p_max"))
     if any(p < 0 for p in p_max):
@@ -659,9 +659,9 @@ def cmd_fig6(args) -> int:
 def cmd_rank(args) -> int:
     from pathlib import Path
 
-    from . import candidates, rank
-    from .plot import ranking_png
-    from .sweep import atomic_write
+    from jaxgrasp.planning import candidates, rank
+    from jaxgrasp.paper.plot import ranking_png
+    from jaxgrasp.io.sweep import atomic_write
 
     hand, obj, fingers, settings, solver, sampled = _sampled_candidates(
         args, "rank (which solves (6) beside it)", "top")
@@ -719,9 +719,9 @@ def cmd_rank(args) -> int:
 def cmd_search(args) -> int:
     from pathlib import Path
 
-    from . import search
-    from .plot import search_png
-    from .sweep import atomic_write
+    from jaxgrasp.planning import search
+    from jaxgrasp.paper.plot import search_png
+    from jaxgrasp.io.sweep import atomic_write
 
     if args.simulate and args.optimise_pose:
         raise UsageError(f"{_opt(args, 'simulate')}: the simulated scene holds the object at "
@@ -776,9 +776,9 @@ def cmd_search(args) -> int:
 def cmd_simulate(args) -> int:
     from pathlib import Path
 
-    from . import fig7
-    from .progress import bar
-    from .sweep import atomic_write
+    from jaxgrasp.paper import fig7
+    from jaxgrasp.io.progress import bar
+    from jaxgrasp.io.sweep import atomic_write
 
     hand_xml = _hand_mjcf(args)
     hand, obj, fingers = _hand_object_fingers(args)
@@ -820,8 +820,8 @@ CAPACITY_MEANING = {
 def cmd_capacity(args) -> int:
     import numpy as np
 
-    from . import capacity
-    from .case import CaseError
+    from jaxgrasp import capacity
+    from jaxgrasp.io.case import CaseError
 
     chosen = [k for k in ("load", "cm_box", "force") if getattr(args, k)]
     if len(chosen) != 1:
@@ -942,7 +942,7 @@ def _sampling_options(p, n: int, out_help: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .config import OptionParser
+    from jaxgrasp.io.config import OptionParser
 
     parser = OptionParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -1039,7 +1039,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from . import config
+    from jaxgrasp.io import config
 
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
@@ -1056,7 +1056,7 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
     _enable_x64()
-    from .programs import enable_cache
+    from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # $JAXGRASP_CACHE, else ~/.cache/jaxgrasp (programs.py)
     return args.func(args)

@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import lanes as lane_lib
-from .types import ContactModel, Formulation, GraspProblem, NmuFriction, Switches
+from jaxgrasp.core.types import ContactModel, Formulation, GraspProblem, NmuFriction, Switches
+from jaxgrasp.runtime import lanes as lane_lib
 
 MAX_VERTICES = 9
 """REWS vertices of the smallest vertex bucket (a load with a CM box has up to 9)."""
@@ -214,8 +214,8 @@ def solve_chunk(problems: Sequence[GraspProblem], family: Family, members: Seque
                 solver=None, *, lanes: int = LANES, sensitivities: bool = False) -> list:
     """The unbatched solutions (`solve_many`) of problems[i] for i in `members`,
     at most `lanes` grasps of `family`, solved as one padded batch."""
-    from .sensitivity import sensitivity_at_batch
-    from .solve import solve
+    from jaxgrasp.sensitivity import sensitivity_at_batch
+    from jaxgrasp.solve import solve
 
     padded = [pad(problems[i], family) for i in members]
     active = np.arange(lanes) < len(padded)

@@ -20,12 +20,12 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from . import programs
-from .lp import IPM
-from .lp.value import optimal_value_and_status
-from .program import build_program
-from .solve import grasp_status
-from .types import Array, GraspProblem, Status, pytree_dataclass
+from jaxgrasp.core.program import build_program
+from jaxgrasp.core.types import Array, GraspProblem, Status, pytree_dataclass
+from jaxgrasp.lp import IPM
+from jaxgrasp.lp.value import optimal_value_and_status
+from jaxgrasp.runtime import programs
+from jaxgrasp.solve import grasp_status
 
 
 def rho_star_with_status(problem: GraspProblem, solver=None):

@@ -16,13 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import lanes as lane_lib
-from . import margins as margins_lib
-from . import programs
-from .lp import HiGHS, LPSolution, LPStatus
-from .lp import base as lp_base
-from .program import GraspProgram, build_program
-from .types import LP, Array, GraspProblem, Status, pytree_dataclass, static_field
+from jaxgrasp.core import margins as margins_lib
+from jaxgrasp.core.program import GraspProgram, build_program
+from jaxgrasp.core.types import LP, Array, GraspProblem, Status, pytree_dataclass, static_field
+from jaxgrasp.lp import HiGHS, LPSolution, LPStatus
+from jaxgrasp.lp import base as lp_base
+from jaxgrasp.runtime import lanes as lane_lib
+from jaxgrasp.runtime import programs
 
 # Traced once per shape and kept on disk while the program cache is on (programs.py).
 _build_one = programs.cached("build_program")(build_program)
@@ -178,7 +178,7 @@ def phase_one(solver, lp: LP, lanes) -> np.ndarray:
     # float64 IPM.
     again = mask & (p1_status != LPStatus.OPTIMAL)
     if np.any(again) and not getattr(lp_base.chosen(solver, phase1), "answers_are_final", False):
-        from .lp import IPM
+        from jaxgrasp.lp import IPM
         p2 = IPM().solve(jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), phase1),
                          mask=again)
         p1_status = np.where(again, np.asarray(p2.status), p1_status)

@@ -13,7 +13,7 @@ from pathlib import Path
 # (Merged as jaxgrasp merges its own flags: a flag the user set wins, and one
 # that jaxlib does not know is left out, since XLA aborts on it; set before
 # JAX starts a backend, and inherited by the suite's subprocesses.)
-from jaxgrasp import xla_flags  # noqa: E402
+from jaxgrasp.runtime import xla_flags  # noqa: E402
 
 if os.environ.get("JAXGRASP_TEST_XLA_OPTIMISE", "0") != "1":
     os.environ["XLA_FLAGS"] = xla_flags.merged(os.environ.get("XLA_FLAGS", ""),
@@ -34,7 +34,7 @@ _CACHE = os.environ.get("JAXGRASP_TEST_JAX_CACHE",
 os.environ["JAXGRASP_CACHE"] = str(Path(_CACHE).parent / "jaxgrasp") if _CACHE else "off"
 if _CACHE:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
-    from jaxgrasp import programs  # noqa: E402
+    from jaxgrasp.runtime import programs  # noqa: E402
 
     programs.enable_cache()
 
@@ -42,9 +42,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from jaxgrasp import frames, rews  # noqa: E402
-from jaxgrasp.types import (LP, ContactModel, Contacts, Formulation, GraspProblem,  # noqa: E402
-                            chain_indices)
+from jaxgrasp.core import frames, rews  # noqa: E402
+from jaxgrasp.core.types import (LP, ContactModel, Contacts, Formulation,  # noqa: E402
+                                 GraspProblem, chain_indices)
 
 
 def infeasible_lps():

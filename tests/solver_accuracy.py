@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgrasp import sweep
+from jaxgrasp.core.types import Status
+from jaxgrasp.io import sweep
 from jaxgrasp.solve import solve
-from jaxgrasp.types import Status
 
 from conftest import random_grasp_batch
 

@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import capacity, fig6, table2
+from jaxgrasp import capacity
 from jaxgrasp.capacity import CapacityStatus
+from jaxgrasp.core.types import Status
+from jaxgrasp.paper import fig6, table2
 from jaxgrasp.solve import solve
-from jaxgrasp.types import Status
 
 
 @pytest.fixture(scope="module", params=["fpc", "soft"])

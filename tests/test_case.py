@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from jaxgrasp import table2
-from jaxgrasp.case import CaseError, decode, parse_case, problem_to_case
+from jaxgrasp.core.types import Status
+from jaxgrasp.io.case import CaseError, decode, parse_case, problem_to_case
+from jaxgrasp.paper import table2
 from jaxgrasp.solve import solve
-from jaxgrasp.types import Status
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -153,7 +153,7 @@ def test_nan_token_and_broken_json_are_refused():
 
 
 def test_joint_mask_groups_joints_by_finger():
-    from jaxgrasp.case import joint_mask_from_jacobians
+    from jaxgrasp.io.case import joint_mask_from_jacobians
     jac = np.zeros((3, 3, 4))
     jac[0, :, 0] = 1.0  # finger 0, contact 0 moves with joint 0
     jac[1, :, 1] = 1.0  # finger 0, contact 1 moves with joint 1
@@ -170,7 +170,7 @@ def test_joint_mask_groups_joints_by_finger():
 
 
 def test_case_chain_covers_every_joint_the_derivative_names():
-    from jaxgrasp.case import case_chain
+    from jaxgrasp.io.case import case_chain
     mask = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     dq = np.zeros((2, 3, 4, 4))
     dq[1, 2, 2, 3] = 0.7  # d J[1, :, 2] / d q_3: joint 3 is off the mask but not zero in (26)
@@ -179,9 +179,9 @@ def test_case_chain_covers_every_joint_the_derivative_names():
 
 @pytest.mark.parametrize("model", ["fpc", "soft"])
 def test_lp_rows_is_the_row_count_of_the_family_program(model, fpc_case, soft_case):
-    from jaxgrasp import case as case_lib
+    from jaxgrasp.io import case as case_lib
     from jaxgrasp import family
-    from jaxgrasp.program import build_program
+    from jaxgrasp.core.program import build_program
 
     problem = parse_case(fpc_case if model == "fpc" else soft_case)
     program = build_program(family.pad(problem, family.family_of(problem)))

@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from jaxgrasp import table2
 from jaxgrasp.cli import main
+from jaxgrasp.paper import table2
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CASES = ROOT / "configs" / "cases"
@@ -120,7 +120,7 @@ def test_table2_prints_ours_beside_papers(capsys):
 @pytest.mark.parametrize("solver", ["pdhg", "ipm"])
 def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
     from conftest import random_problem
-    from jaxgrasp.case import problem_to_case
+    from jaxgrasp.io.case import problem_to_case
 
     lines = (CASES / "table2_all.jsonl").read_text().splitlines()
     # Three families (FPC and soft with 3 contacts, FPC with 4), each of the
@@ -153,7 +153,7 @@ def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
     import jax.numpy as jnp
     import numpy as np
     from conftest import random_problem
-    from jaxgrasp.case import parse_case, problem_to_case
+    from jaxgrasp.io.case import parse_case, problem_to_case
     from jaxgrasp.cli import format_solution
     from jaxgrasp.lp import HiGHS
     from jaxgrasp.sensitivity import sensitivity

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from jaxgrasp import config
 from jaxgrasp.cli import build_parser, main
+from jaxgrasp.io import config
 
 
 def subparser(command):

@@ -9,11 +9,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxgrasp import candidates, objects, table2
-from jaxgrasp import contacts as contacts_lib
-from jaxgrasp import hand as hand_lib
+from jaxgrasp.core.types import ContactModel, Formulation, Status
+from jaxgrasp.paper import table2
+from jaxgrasp.planning import candidates
+from jaxgrasp.robot import objects
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.robot import hand as hand_lib
 from jaxgrasp.solve import solve
-from jaxgrasp.types import ContactModel, Formulation, Status
 
 
 @pytest.fixture(scope="module")
@@ -294,7 +296,7 @@ def test_case_command_rejects_bad_options(capsys, argv, fragment):
 def test_case_command_takes_p_max_zero(capsys):
     """P_max = 0 (no contact uncertainty, Fig. 6's first curve) is a case: its
     rho* equals that of the Table II problem with both P_max set to 0."""
-    from jaxgrasp.case import parse_case
+    from jaxgrasp.io.case import parse_case
     from jaxgrasp.cli import main
 
     assert main(["case", "--keyframe", "table2", "--p-max-object", "0",

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import dense
+from jaxgrasp.core import dense
 
 
 def spd(rng, batch, n):

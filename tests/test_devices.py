@@ -11,8 +11,11 @@ import sys
 import jax
 import numpy as np
 
-from jaxgrasp import candidates, devices, fig6, objects, table2
 from jaxgrasp.lp import PDHG
+from jaxgrasp.paper import fig6, table2
+from jaxgrasp.planning import candidates
+from jaxgrasp.robot import objects
+from jaxgrasp.runtime import devices
 from jaxgrasp.solve import solve
 
 

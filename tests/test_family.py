@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from jaxgrasp import family
+from jaxgrasp.core.types import Formulation, NmuFriction
 from jaxgrasp.lp import HiGHS, IPM
 from jaxgrasp.solve import solve
-from jaxgrasp.types import Formulation, NmuFriction
 
 from conftest import random_problem
 

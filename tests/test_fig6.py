@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import contacts as contacts_lib
-from jaxgrasp import fig6, table2
+from jaxgrasp.core.types import Status
+from jaxgrasp.paper import fig6, table2
+from jaxgrasp.robot import contacts as contacts_lib
 from jaxgrasp.solve import solve
-from jaxgrasp.types import Status
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def test_points_are_the_largest_load_by_homogeneity(small):
 
 
 def test_rews_vertices_are_the_cm_box_moments():
-    from jaxgrasp.rews import load_vertices, unique_vertices
+    from jaxgrasp.core.rews import load_vertices, unique_vertices
 
     ours = fig6.rews_vertices(2.0, 0.004)
     expected = unique_vertices(load_vertices(2.0, (0.0, -1.0, 0.0), (0.004, 0.0, 0.004)))

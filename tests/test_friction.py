@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import frames, friction
+from jaxgrasp.core import frames, friction
 
 
 def frame(normal):

@@ -8,12 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxgrasp.core.program import build_program
+from jaxgrasp.core.types import LP
 from jaxgrasp.lp import IPM, HiGHS, LPStatus
 from jaxgrasp.lp import fused
 from jaxgrasp.lp.fused import FusedIPM
 from jaxgrasp.lp.ipm import _start_batch
-from jaxgrasp.program import build_program
-from jaxgrasp.types import LP
 
 from conftest import infeasible_lps, random_grasp_batch
 

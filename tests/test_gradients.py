@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from jaxgrasp.lp import HiGHS, IPM, PDHG
-from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
 from jaxgrasp.lp.solution import LPStatus
+from jaxgrasp.lp.value import optimal_value, optimal_value_and_status
 from jaxgrasp.sensitivity import (rho_star, rho_star_with_status, sensitivity,
                                   sensitivity_at, sensitivity_at_batch)
 from jaxgrasp.solve import _build_one, solve  # solve()'s compiled builder
-from jaxgrasp.types import LP, Status
+from jaxgrasp.core.types import LP, Status
 
 from conftest import infeasible_lps, random_problem
 

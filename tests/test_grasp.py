@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import grasp
-from jaxgrasp.types import ContactModel
+from jaxgrasp.core import grasp
+from jaxgrasp.core.types import ContactModel
 
 
 @pytest.mark.parametrize("model", ["fpc", "soft"])

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxgrasp import hand as hand_lib
-from jaxgrasp import ik
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.robot import ik
 
 KINEMATICS_TOL = 1e-9  # MJX vs MuJoCo C, float64
 

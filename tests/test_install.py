@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FACTS = """
 import json, sys
 import jaxgrasp
-from jaxgrasp import hand, objects
+from jaxgrasp.robot import hand, objects
 meshes = {name: objects.parse_object_spec(name).mesh.num_faces
           for name in ("egg", "puck", "egg.stl", "mesh:path=puck.stl")}
 print(json.dumps({"package": jaxgrasp.__file__,
@@ -75,7 +75,7 @@ def test_the_wheel_holds_the_data_and_no_checkout_path(installed):
 def test_hands_and_meshes_load_from_the_installed_package(installed):
     """The stand-in, the Shadow hand (from the mujoco-mjx wheel) and the shipped
     meshes, by name, file name and mesh:path=: as in the checkout."""
-    from jaxgrasp import hand, objects
+    from jaxgrasp.robot import hand, objects
 
     facts = json.loads(run(installed, "-c", FACTS))
     assert facts["package"].startswith(str(installed[0])), facts["package"]

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxgrasp.core.types import LP
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
-from jaxgrasp.types import LP
 
 from conftest import infeasible_lps
 
@@ -134,7 +134,7 @@ def test_configs_are_immutable():
 def test_auto_picks_the_measured_solver_per_shape_and_matches_highs():
     import jax.numpy as jnp
 
-    from jaxgrasp import table2
+    from jaxgrasp.paper import table2
     from jaxgrasp.lp import IPM, Auto, HiGHS
     from jaxgrasp.solve import _build_one  # solve()'s compiled builder
     from jaxgrasp.solve import solve as solve_grasp

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import margins as margins_lib
-from jaxgrasp.grasp import grasp_matrix
-from jaxgrasp.types import ContactModel
+from jaxgrasp.core import margins as margins_lib
+from jaxgrasp.core.grasp import grasp_matrix
+from jaxgrasp.core.types import ContactModel
 
 
 def test_normal_uncertainty_closed_form():
@@ -71,7 +71,7 @@ def test_conventional_margins_vanish(make_problem):
 
 
 def test_chain_indices_pad_with_minus_one():
-    from jaxgrasp.types import chain_indices
+    from jaxgrasp.core.types import chain_indices
     support = np.array([[0, 1, 1, 0], [1, 0, 0, 1], [0, 0, 0, 0]], bool)
     np.testing.assert_array_equal(chain_indices(support), [[1, 2], [0, 3], [-1, -1]])
     np.testing.assert_array_equal(chain_indices(support, 3)[0], [1, 2, -1])
@@ -83,9 +83,9 @@ def test_chain_indices_pad_with_minus_one():
 def test_jacobian_margin_on_the_chain_matches_numpy_on_every_joint(hand_name):
     """(26) on each contact's chain (padded with -1 for the Shadow hand's
     shorter chains) against numpy over all nq joints, at a posture of the hand."""
-    from jaxgrasp import contacts as contacts_lib
-    from jaxgrasp import objects
-    from jaxgrasp.hand import load_hand
+    from jaxgrasp.robot import contacts as contacts_lib
+    from jaxgrasp.robot import objects
+    from jaxgrasp.robot.hand import load_hand
     hand = load_hand(hand_name)
     fingers = tuple(range(hand.num_fingers))
     q = np.asarray(hand.q_start) + 0.05

@@ -1,4 +1,4 @@
-"""jaxgrasp.objects against independent references: trimesh's proximity
+"""jaxgrasp.robot.objects against independent references: trimesh's proximity
 queries and meshes, closed forms, finite differences and MuJoCo's compiler."""
 
 import math
@@ -11,8 +11,8 @@ import pytest
 import scipy.spatial
 import trimesh
 
-from jaxgrasp import objects
-from jaxgrasp.objects import ObjectError
+from jaxgrasp.robot import objects
+from jaxgrasp.robot.objects import ObjectError
 
 EGG_PATH = objects.SHIPPED_OBJECTS_DIR / "egg.stl"
 # Agreement with trimesh's exact point-triangle distances [m].

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxgrasp
-from jaxgrasp.case import load_case
+from jaxgrasp.io.case import load_case
 
 solve_lib = importlib.import_module("jaxgrasp.solve")  # (jaxgrasp.solve is the function)
 

@@ -5,12 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import margins as margins_lib
-from jaxgrasp import program, rews, table2
-from jaxgrasp.grasp import grasp_matrix
+from jaxgrasp.core import margins as margins_lib
+from jaxgrasp.core import program, rews
+from jaxgrasp.core.grasp import grasp_matrix
+from jaxgrasp.core.types import ContactModel, Formulation, Status
 from jaxgrasp.lp import HiGHS, LPStatus
+from jaxgrasp.paper import table2
 from jaxgrasp.solve import _build_one, solve
-from jaxgrasp.types import ContactModel, Formulation, Status
 
 CASES = [("fpc", 3, 0), ("fpc", 4, 1), ("soft", 3, 2), ("soft", 4, 3), ("fpc", 3, 4),
          ("soft", 3, 5)]

@@ -7,9 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import contacts as contacts_lib
-from jaxgrasp import hand as hand_lib
-from jaxgrasp import objects, rank, table2
+from jaxgrasp.paper import table2
+from jaxgrasp.planning import rank
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.robot import objects
 from jaxgrasp.solve import solve
 
 

@@ -5,7 +5,7 @@ import itertools
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgrasp import rews
+from jaxgrasp.core import rews
 
 
 def test_load_along_minus_y_gives_the_papers_five_vertices():

@@ -9,11 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgrasp import candidates, search, table2
-from jaxgrasp import contacts as contacts_lib
+from jaxgrasp.core.types import LP, Status
 from jaxgrasp.lp import HiGHS, LPStatus
+from jaxgrasp.paper import table2
+from jaxgrasp.planning import candidates, search
+from jaxgrasp.robot import contacts as contacts_lib
 from jaxgrasp.solve import solve
-from jaxgrasp.types import LP, Status
 
 FINGERS = (0, 1, 2)
 SETTINGS = {"model": "fpc", "load": 1.8}  # Table II setting at 1.8 N: rho* = 1.09 > 1
@@ -117,7 +118,7 @@ def test_equal_structures_are_one_static_key():
     """Settings that spell one structure differently (defaults left out, enums
     or strings, 8.0 facets) give one static key of the compiled loop; another
     structure gives another."""
-    from jaxgrasp.types import ContactModel
+    from jaxgrasp.core.types import ContactModel
 
     short = search.Target.of(FINGERS, {"model": "fpc", "load": 1.8})
     spelled = search.Target.of(FINGERS, {"model": ContactModel.FPC, "formulation": "uncertain",

@@ -9,7 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxgrasp import data, fig7, plans, simulate, table2
+from jaxgrasp import data
+from jaxgrasp.paper import fig7, table2
+from jaxgrasp.sim import plans, simulate
 
 HAND_XML = data.path("hands", "kanazawa_standin.xml").read_text()
 TIPS = ("thumb_distal", "index_distal", "middle_distal")
@@ -141,7 +143,7 @@ def test_simulate_command_writes_counts_and_chart(tmp_path, capsys):
 
 def test_mjx_runner_cache_is_bounded(monkeypatch):
     """Compiled MJX runners are kept per scene, at most MJX_RUNNER_CACHE_SIZE, oldest out first."""
-    from jaxgrasp import simulate as sim
+    from jaxgrasp.sim import simulate as sim
 
     monkeypatch.setattr(sim, "_MJX_RUNNERS", {})
     monkeypatch.setattr(sim, "_mjx_model", lambda scene: None)

@@ -5,10 +5,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxgrasp import lanes
+from jaxgrasp.core.types import LP, Status
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus
+from jaxgrasp.runtime import lanes
 from jaxgrasp.solve import _build_batch, feasibility_lp, grasp_status, phase_one, solve
-from jaxgrasp.types import LP, Status
 
 from conftest import random_grasp_batch
 
@@ -167,7 +167,7 @@ def test_grasp_status_rules(traced, certificates):
 
 def test_not_converged_advice_fits_the_solver_that_ran():
     """HiGHS has no iteration limit to raise: its not_converged record says so."""
-    from jaxgrasp.case import load_case
+    from jaxgrasp.io.case import load_case
 
     problem = load_case("configs/cases/table2_fpc_uncertain.json")
     for solver, name in ((None, "highs"), (IPM(), "ipm")):

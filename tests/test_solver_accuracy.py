@@ -5,9 +5,9 @@ test_solver_accuracy_pdhg_float64.py and _float32.py."""
 import numpy as np
 import pytest
 
+from jaxgrasp.core.types import Status
 from jaxgrasp.lp import IPM
 from jaxgrasp.lp.fused import FusedIPM, fits
-from jaxgrasp.types import Status
 
 from solver_accuracy import GROUPS, compare, reference
 

@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from jaxgrasp import sweep
+from jaxgrasp.io import sweep
 
 SCRIPT = textwrap.dedent("""
     import sys, time
-    from jaxgrasp import sweep
+    from jaxgrasp.io import sweep
 
     def work(chunk):
         time.sleep(float(sys.argv[2]))
@@ -83,13 +83,13 @@ def test_code_fingerprint_follows_the_source(tmp_path):
     copy = tmp_path / "jaxgrasp"
     shutil.copytree(os.path.dirname(jaxgrasp.__file__), copy)
     assert sweep.code_fingerprint(copy) == sweep.code_fingerprint()
-    (copy / "sweep.py").write_text((copy / "sweep.py").read_text() + "\n")
+    (copy / "io" / "sweep.py").write_text((copy / "io" / "sweep.py").read_text() + "\n")
     assert sweep.code_fingerprint(copy) != sweep.code_fingerprint()
 
 
 def test_interrupted_fig6_command_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch,
                                                                       capsys):
-    from jaxgrasp import fig6
+    from jaxgrasp.paper import fig6
     from jaxgrasp.cli import main
 
     argv = ["fig6", "--p-max", "0,3", "--cm-max", "10", "--cm-points", "3", "--chunk-size", "2"]
@@ -149,7 +149,7 @@ def test_the_demo_writes_only_untracked_files():
     ignores: a demo run never rewrites the committed experiments/results."""
     import subprocess
 
-    from jaxgrasp import config
+    from jaxgrasp.io import config
 
     root = pathlib.Path(__file__).resolve().parents[1]
     out = config.read(root / "configs" / "fig6.toml")["out"]
@@ -185,7 +185,7 @@ def test_processes_share_chunks(tmp_path):
 
 
 def test_progress_bar_only_on_a_terminal():
-    from jaxgrasp import progress
+    from jaxgrasp.io import progress
 
     class Stream:
         def __init__(self, tty):

@@ -1,4 +1,4 @@
-"""The XLA flags jaxgrasp sets on import (jaxgrasp/xla_flags.py), and the
+"""The XLA flags jaxgrasp sets on import (jaxgrasp/runtime/xla_flags.py), and the
 wrong LPs that XLA:CPU's YNNPACK fusion made without them."""
 
 import os
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import random_problem
-from jaxgrasp import program, xla_flags
+from jaxgrasp.core import program
+from jaxgrasp.runtime import xla_flags
 from jaxgrasp.solve import _build_one  # solve()'s compiled builder of one grasp
 
 BATCH = 64  # the fusion went wrong at 64 grasps and more (16 were right; 32 not tried)

@@ -1,6 +1,6 @@
 """LP solvers behind one interface: `solver.solve(lp) -> LPSolution`.
 
-An `LP` (jaxgrasp.types) is min c.x s.t. A x <= b with x free, either one
+An `LP` (jaxgrasp.core.types) is min c.x s.t. A x <= b with x free, either one
 problem (c (n,), A (m, n), b (m,)) or a batch with a leading axis. Solvers are
 immutable configuration objects; `SOLVERS` maps the CLI names to them.
 """

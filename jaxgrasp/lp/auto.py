@@ -23,7 +23,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from ..types import LP
+from jaxgrasp.core.types import LP
 from .fused import FusedIPM, fits
 from .highs import HiGHS
 from .ipm import IPM

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from ..types import LP
+from jaxgrasp.core.types import LP
 from .solution import LPSolution
 
 

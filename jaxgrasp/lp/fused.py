@@ -31,7 +31,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from .. import dense
+from jaxgrasp.core import dense
 from .ipm import IPM, IPMLane
 
 # Per-lane scalars of the iterate, packed as the columns of one (lanes, 8) array.

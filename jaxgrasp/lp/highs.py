@@ -12,7 +12,7 @@ import os
 import highspy
 import numpy as np
 
-from ..types import LP
+from jaxgrasp.core.types import LP
 from .solution import LPSolution, LPStatus
 
 _INF = highspy.kHighsInf

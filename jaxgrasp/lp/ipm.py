@@ -29,10 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
-from .. import dense, lanes
-from .scaling import prepare
+from jaxgrasp.core import dense
+from jaxgrasp.core.types import LP, Array, filled_bounds, is_free, pytree_dataclass
+from jaxgrasp.runtime import lanes
 from .polish import RATIOS, polish
+from .scaling import prepare
 from .solution import LPSolution, LPStatus
 
 

@@ -41,8 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import devices, lanes
-from ..types import LP, Array, filled_bounds, is_free, pytree_dataclass
+from jaxgrasp.core.types import LP, Array, filled_bounds, is_free, pytree_dataclass
+from jaxgrasp.runtime import devices, lanes
 from .ipm import IPM
 from .polish import polish
 from .scaling import Scaled, prepare

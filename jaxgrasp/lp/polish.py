@@ -12,8 +12,8 @@ within `tol` relative; then it is an exact optimal solution with exact duals.
 
 import jax.numpy as jnp
 
-from .. import dense
-from ..types import filled_bounds, is_free
+from jaxgrasp.core import dense
+from jaxgrasp.core.types import filled_bounds, is_free
 
 
 def _gram_pinv(M, rcond, fused=True):

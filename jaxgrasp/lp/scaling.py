@@ -7,7 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..types import LP, Array, pytree_dataclass
+from jaxgrasp.core.types import LP, Array, pytree_dataclass
 
 
 @pytree_dataclass

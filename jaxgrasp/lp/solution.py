@@ -2,7 +2,7 @@
 
 import enum
 
-from ..types import Array, pytree_dataclass
+from jaxgrasp.core.types import Array, pytree_dataclass
 
 
 class LPStatus(enum.IntEnum):

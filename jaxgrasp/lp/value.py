@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..types import LP
+from jaxgrasp.core.types import LP
 from .base import LaneSolver
 from .solution import LPSolution, LPStatus
 

@@ -40,8 +40,8 @@ with contextlib.redirect_stdout(io.StringIO()):
     # mujoco.mjx prints "Failed to import warp" on stdout when warp is absent.
     from mujoco import mjx
 
-from . import data
-from .types import pytree_dataclass, static_field
+from jaxgrasp import data
+from jaxgrasp.core.types import pytree_dataclass, static_field
 
 FINGERTIP_PREFIX = "fingertip"
 SHIPPED_HANDS_DIR = data.path("hands")
@@ -197,7 +197,7 @@ MJCF_FILES = {"kanazawa_standin": SHIPPED_HANDS_DIR / "kanazawa_standin.xml"}
 
 def mjcf_text(source) -> str:
     """The MJCF text of a hand given by registry name or path, for scenes built
-    around it (jaxgrasp.simulate). Registry hands assembled at load time (the
+    around it (jaxgrasp.sim.simulate). Registry hands assembled at load time (the
     Shadow hand gets its fingertip spheres through MjSpec) have no such file."""
     if isinstance(source, str) and source in REGISTRY:
         if source not in MJCF_FILES:

@@ -37,7 +37,7 @@ import os
 import time
 from pathlib import Path
 
-from . import progress as progress_lib
+from jaxgrasp.io import progress as progress_lib
 
 
 class SweepError(ValueError):
@@ -54,8 +54,9 @@ def code_fingerprint(package_dir: Path | None = None) -> str:
     """SHA-256 of the jaxgrasp version and of every source file of the package
     (relative path and bytes, sorted by path): what, beside the config, decides
     a sweep's rows. package_dir: default the installed package."""
-    from . import __version__
-    package_dir = Path(__file__).resolve().parent if package_dir is None else Path(package_dir)
+    from jaxgrasp import __version__
+    package_dir = (Path(__file__).resolve().parents[1] if package_dir is None
+                   else Path(package_dir))
     digest = hashlib.sha256(f"jaxgrasp {__version__}\n".encode())
     for path in sorted(package_dir.rglob("*.py")):
         digest.update(f"{path.relative_to(package_dir).as_posix()}\n".encode())

@@ -77,8 +77,8 @@ import scipy.linalg
 import scipy.sparse
 import trimesh
 
-from . import data
-from .types import pytree_dataclass, static_field
+from jaxgrasp import data
+from jaxgrasp.core.types import pytree_dataclass, static_field
 
 Array = Any
 

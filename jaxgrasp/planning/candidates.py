@@ -34,13 +34,13 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.spatial
 
-from . import contacts as contacts_lib
-from . import devices
-from . import lanes as lane_lib
-from . import hand as hand_lib
-from . import ik, objects
-from .solve import GraspSolution, solve
-from .types import Status
+from jaxgrasp.core.types import Status
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.robot import ik, objects
+from jaxgrasp.runtime import devices
+from jaxgrasp.runtime import lanes as lane_lib
+from jaxgrasp.solve import GraspSolution, solve
 
 WORKSPACE_SAMPLES = 32768  # random postures sampling each finger's workspace
 WORKSPACE_TOL = 0.003  # [m] a target this close to a sampled fingertip centre is kept

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import hand as hand_lib
+from jaxgrasp.robot import hand as hand_lib
 
 DEFAULT_TOL = 1e-7  # [m] worst fingertip-centre error accepted as "reached"
 # Damping floors keep every step's system regular (singular postures, joints

@@ -19,10 +19,10 @@ joint mask). P° = p_max_object, P^F = p_max_finger.
 import jax
 import jax.numpy as jnp
 
-from . import friction
-from . import dense
-from .types import (Array, ContactModel, Formulation, GraspProblem, NmuFriction,
-                    pytree_dataclass)
+from jaxgrasp.core import friction
+from jaxgrasp.core import dense
+from jaxgrasp.core.types import (Array, ContactModel, Formulation, GraspProblem, NmuFriction,
+                                 pytree_dataclass)
 
 
 @pytree_dataclass

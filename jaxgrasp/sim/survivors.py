@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import contacts as contacts_lib
-from . import plans as plans_lib
-from . import simulate
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.sim import plans as plans_lib
+from jaxgrasp.sim import simulate
 
 
 def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], selected, *,

@@ -50,14 +50,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import contacts as contacts_lib
-from . import devices, lanes
-from . import hand as hand_lib
-from . import ik, objects
-from .lp import PDHG
-from .program import build_program
-from .solve import solve
-from .types import LP, GraspProblem, Status, pytree_dataclass, static_field
+from jaxgrasp.core.program import build_program
+from jaxgrasp.core.types import LP, GraspProblem, Status, pytree_dataclass, static_field
+from jaxgrasp.lp import PDHG
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.robot import ik, objects
+from jaxgrasp.runtime import devices, lanes
+from jaxgrasp.solve import solve
 
 MM = 1e-3
 
@@ -249,7 +249,7 @@ def objective(variables, hand, obj, target: Target, object_pose, s: SearchSettin
 
 
 def _done(x, status, signed, clear, s: SearchSettings):
-    from .lp import LPStatus
+    from jaxgrasp.lp import LPStatus
 
     ok_lp = status == int(LPStatus.OPTIMAL)
     no_touch_error = jnp.all(jnp.abs(signed) <= s.contact_tol)
@@ -544,7 +544,7 @@ def search_candidates(hand, obj, candidate_plan, problem_settings: dict,
     that is friction_infeasible or cannot_grasp; one record per candidate:
     index, initial_status, initial_rho, searched, and the search's record
     (`SearchResult.records`; None fields where not searched)."""
-    from . import candidates
+    from jaxgrasp.planning import candidates
 
     result = candidates.evaluate(hand, obj, candidate_plan, problem_settings, indices=indices,
                                  solver=solver)

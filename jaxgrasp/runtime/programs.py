@@ -92,7 +92,7 @@ def cache_folder() -> pathlib.Path | None:
 def _source_hash() -> str:
     """A hash of every source file of the package (a change is a new program)."""
     digest = hashlib.sha256()
-    root = pathlib.Path(__file__).resolve().parent
+    root = pathlib.Path(__file__).resolve().parents[1]  # the package
     for path in sorted(root.rglob("*.py")):
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())

@@ -28,9 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import frames, objects, rews
-from . import hand as hand_lib
-from .types import ContactModel, Contacts, Formulation, GraspProblem, NmuFriction, chain_indices
+from jaxgrasp.core import frames, rews
+from jaxgrasp.robot import objects
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.core.types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
+                                 chain_indices)
 
 
 class Pose(NamedTuple):

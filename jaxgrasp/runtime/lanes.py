@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import devices, programs
+from jaxgrasp.runtime import devices, programs
 
 
 def bucket(n: int, multiple: int = 1) -> int:

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from . import frames, grasp, rews
-from .types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
-                    chain_indices)
+from jaxgrasp.core import frames, grasp, rews
+from jaxgrasp.core.types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
+                                 chain_indices)
 
 UNIT_TOL = 1e-6  # |norm - 1| allowed for normals and tangents, and |t . n|
 
@@ -376,7 +376,7 @@ def lp_rows(model: ContactModel, num_contacts: int, facets: int, num_joints: int
     """Rows of LP (29) of a grasp family member (`family.family_of`): nc normal
     rows, then friction (m or 2m per contact) and torque (2 per joint) rows,
     2^nc times for the soft finger (its |phi| sign copies)."""
-    from .family import facet_bucket, joint_bucket
+    from jaxgrasp.family import facet_bucket, joint_bucket
 
     cone = facet_bucket(facets) * (2 if model is ContactModel.SOFT else 1)
     block = num_contacts * cone + 2 * joint_bucket(num_joints)

@@ -71,7 +71,7 @@ import warnings
 import mujoco
 import numpy as np
 
-from . import objects
+from jaxgrasp.robot import objects
 
 GRAVITY = 9.81
 TILT_DEG = 5.0
@@ -149,7 +149,7 @@ def _numbers(values) -> str:
 
 def _lowest_point(obj, pose) -> float:
     """The lowest y [m] of the object at its pose (its prism's vertices)."""
-    from .contacts import quat_to_matrix
+    from jaxgrasp.robot.contacts import quat_to_matrix
 
     rot = np.asarray(quat_to_matrix(np.asarray(pose[1], float)))
     vertices = np.asarray(objects.to_trimesh(obj).vertices) @ rot.T + np.asarray(pose[0])

@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import dense
-from .types import Array, ContactModel, pytree_dataclass
+from jaxgrasp.core import dense
+from jaxgrasp.core.types import Array, ContactModel, pytree_dataclass
 
 # G counts as rank-deficient when sigma_min / sigma_max is below this.
 RANK_RTOL = 1e-9

@@ -20,9 +20,10 @@ import dataclasses
 import numpy as np
 import scipy.stats
 
-from . import candidates, capacity
-from .solve import solve
-from .types import Formulation, Status
+from jaxgrasp import capacity
+from jaxgrasp.core.types import Formulation, Status
+from jaxgrasp.planning import candidates
+from jaxgrasp.solve import solve
 
 CM_UNIT = 1e-3  # [m]: max_cm_mm = t * 1 mm
 

@@ -3,7 +3,7 @@ with the proposed inputs of (29) and the conventional ones of (6).
 
 For one posture on one object (the paper: the Table II grasp, 1 N, P_max = 3 mm)
 and each contact model, `run` plans both inputs (the desired posture offset of
-(30) from gamma*), then simulates seeded trials (`jaxgrasp.simulate`: trial 0
+(30) from gamma*), then simulates seeded trials (`jaxgrasp.sim.simulate`: trial 0
 unperturbed, the others with the object displaced up to P_max, its weight within
 the REWS load and its CM within the CM box) of:
   * the proposed inputs (29) and the conventional inputs (6), as in the paper;
@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 
-from . import contacts as contacts_lib
-from . import plans as plans_lib
-from . import simulate
-from .plans import Plan
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.sim import plans as plans_lib
+from jaxgrasp.sim import simulate
+from jaxgrasp.sim.plans import Plan
 
 SCALES = (1.5, 2.0, 2.5)
 MODELS = ("fpc", "soft")
@@ -77,7 +77,7 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
            "p_max_m": perturbation.p_max, "cm_box_m": list(perturbation.cm_box),
            "schedule": dataclasses.asdict(schedule), "collide": collide,
            "groups": "A lifted, tilt < 5 deg; B lifted, tilted or slipped; C lifted then "
-                     "dropped; D never lifted (jaxgrasp/simulate.py)",
+                     "dropped; D never lifted (jaxgrasp/sim/simulate.py)",
            "fingertip_bodies": list(tips), "models": {}}
     start = time.perf_counter()
     for model in models:
@@ -141,7 +141,7 @@ def format_table(record: dict) -> str:
 
 def plot(record: dict, path) -> None:
     """Stacked bars of groups A-D per input setting, one panel per model (like Fig. 7)."""
-    from .plot import plt
+    from jaxgrasp.paper.plot import plt
 
     models = list(record["models"])
     fig, axes = plt.subplots(1, len(models), figsize=(5.5 * len(models), 4.2), sharey=True,

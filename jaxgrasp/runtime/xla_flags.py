@@ -90,7 +90,7 @@ def apply(environ=None) -> str:
             warnings.warn(
                 "jaxgrasp was imported after JAX had started a backend, so the XLA flags it "
                 f"needs ({value}) are not in effect; on the CPU some batched LPs built under "
-                "jax.jit can come out wrong (see jaxgrasp/xla_flags.py). Import jaxgrasp "
+                "jax.jit can come out wrong (see jaxgrasp/runtime/xla_flags.py). Import jaxgrasp "
                 "before running JAX code, or set XLA_FLAGS yourself.", RuntimeWarning,
                 stacklevel=3)
     return value

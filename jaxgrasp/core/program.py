@@ -32,9 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import friction, grasp, margins as margins_lib
-from .types import (LP, Array, ContactModel, Formulation, GraspProblem, pytree_dataclass,
-                    static_field)
+from jaxgrasp.core import friction, grasp, margins as margins_lib
+from jaxgrasp.core.types import (LP, Array, ContactModel, Formulation, GraspProblem,
+                                 pytree_dataclass, static_field)
 
 
 @pytree_dataclass

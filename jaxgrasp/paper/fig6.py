@@ -21,9 +21,9 @@ import time
 import jax
 import numpy as np
 
-from . import table2
-from .solve import solve
-from .types import Status
+from jaxgrasp.core.types import Status
+from jaxgrasp.paper import table2
+from jaxgrasp.solve import solve
 
 P_MAX_MM = (0.0, 1.0, 2.0, 3.0)
 MODELS = ("fpc", "soft")
@@ -204,7 +204,7 @@ def write(result: Fig6, found: list, outdir, tolerated: dict | None = None) -> d
     import json
     from pathlib import Path
 
-    from .plot import fig6_png
+    from jaxgrasp.paper.plot import fig6_png
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)

@@ -20,11 +20,12 @@ from functools import lru_cache
 import jax.numpy as jnp
 import numpy as np
 
-from . import contacts as contacts_lib
-from . import ik, objects, programs
-from . import hand as hand_lib
-from .solve import solve
-from .types import ContactModel, Formulation, GraspProblem
+from jaxgrasp.core.types import ContactModel, Formulation, GraspProblem
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.robot import ik, objects
+from jaxgrasp.robot import hand as hand_lib
+from jaxgrasp.runtime import programs
+from jaxgrasp.solve import solve
 
 RADIUS = 0.038
 LOAD = 1.0

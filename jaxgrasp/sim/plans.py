@@ -1,7 +1,7 @@
 """Planned grasp inputs and the simulated trials that check them: the link
-from LP (29) / (6) to `jaxgrasp.simulate`, shared by the Fig. 7 experiment
-(`jaxgrasp.fig7`) and the `--simulate` check of rank and search survivors
-(`jaxgrasp.survivors`).
+from LP (29) / (6) to `jaxgrasp.sim.simulate`, shared by the Fig. 7 experiment
+(`jaxgrasp.paper.fig7`) and the `--simulate` check of rank and search survivors
+(`jaxgrasp.sim.survivors`).
 
 `plan` solves the LP at a posture and returns the desired posture offset of
 (30) with the planned normal forces; `scene_for` and `perturbation_of` build
@@ -15,10 +15,10 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from . import contacts as contacts_lib
-from . import simulate
-from .solve import solve
-from .types import Status
+from jaxgrasp.core.types import Status
+from jaxgrasp.robot import contacts as contacts_lib
+from jaxgrasp.sim import simulate
+from jaxgrasp.solve import solve
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,2 @@
+"""Files in and out: grasp cases, experiment configs, resumable sweeps, progress
+bars."""

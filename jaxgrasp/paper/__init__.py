@@ -1,0 +1,1 @@
+"""The paper's results: Table II, Fig. 6 and Fig. 7, and their plots."""

@@ -1,0 +1,2 @@
+"""How programs run: XLA flags, the on-disk program cache, devices and lane
+compaction."""
