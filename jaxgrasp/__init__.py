@@ -13,6 +13,7 @@ from jaxgrasp.family import solve_many  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, Auto, FusedIPM, HiGHS, LPSolution, LPStatus, Solver  # noqa: E402
 from jaxgrasp.runtime.programs import enable_cache  # noqa: E402
 from jaxgrasp.solve import GraspSolution, solve  # noqa: E402
+from jaxgrasp.core.settings import TABLE2, GraspSettings  # noqa: E402
 from jaxgrasp.core.types import (LP, ContactModel, Contacts, Formulation,  # noqa: E402
                                  GraspProblem, NmuFriction, Status)
 
@@ -20,6 +21,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "LP", "Auto", "ContactModel", "Contacts", "Formulation", "FusedIPM", "GraspProblem",
-    "GraspSolution", "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Solver",
-    "Status", "enable_cache", "solve", "solve_many",
+    "GraspSettings", "GraspSolution", "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Solver",
+    "Status", "TABLE2", "enable_cache", "solve", "solve_many",
 ]

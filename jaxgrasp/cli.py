@@ -356,27 +356,29 @@ def _hand_object_fingers(args):
     return hand, obj, fingers
 
 
-def _problem_settings(args) -> dict:
-    """Keyword arguments of contacts.grasp_problem from the grasp options."""
-    for option in ("load", "mu_s"):
-        if not (math.isfinite(getattr(args, option)) and getattr(args, option) > 0):
-            raise UsageError(f"{_opt(args, option)}: expected a positive number")
-    for option in ("mu_m", "p_max_object", "p_max_finger"):  # P_max = 0: no uncertainty
-        if not (math.isfinite(getattr(args, option)) and getattr(args, option) >= 0):
-            raise UsageError(f"{_opt(args, option)}: expected a number >= 0")
-    from jaxgrasp.io.case import MAX_FACETS
+# The grasp setting each grasp option sets, where their names differ.
+_SETTING_OPTIONS = {"cm_deviation": "cm_box"}
 
-    if not 3 <= args.facets <= MAX_FACETS:
-        raise UsageError(f"{_opt(args, 'facets')}: expected an integer from 3 to {MAX_FACETS}")
-    gravity = _floats(args.gravity, _opt(args, "gravity"), 3)
-    if not any(gravity):
-        raise UsageError(f"{_opt(args, 'gravity')}: expected a nonzero direction")
-    return dict(model=args.model, formulation=getattr(args, "formulation", "uncertain"),
-                load=args.load,
-                gravity=tuple(gravity),
-                cm_deviation=tuple(_floats(args.cm_box, _opt(args, "cm_box"), 3)),
-                mu_s=args.mu_s, mu_m=args.mu_m, p_max_object=args.p_max_object,
-                p_max_finger=args.p_max_finger, facets=args.facets)
+
+def _problem_settings(args) -> dict:
+    """Keyword arguments of contacts.grasp_problem from the grasp options,
+    checked by settings.GraspSettings (the limits case files have too)."""
+    from jaxgrasp.core.settings import GraspSettings, SettingsError
+
+    wanted = GraspSettings(
+        model=args.model, formulation=getattr(args, "formulation", "uncertain"), load=args.load,
+        gravity=tuple(_floats(args.gravity, _opt(args, "gravity"), 3)),
+        cm_deviation=tuple(_floats(args.cm_box, _opt(args, "cm_box"), 3)), mu_s=args.mu_s,
+        mu_m=args.mu_m, p_max_object=args.p_max_object, p_max_finger=args.p_max_finger,
+        facets=args.facets)
+    try:
+        checked = wanted.checked()
+    except SettingsError as e:
+        option = _opt(args, _SETTING_OPTIONS.get(e.field, e.field))
+        raise UsageError(f"{option}: {e.message}") from None
+    fields = ("model", "formulation", "load", "gravity", "cm_deviation", "mu_s", "mu_m",
+              "p_max_object", "p_max_finger", "facets")
+    return {k: getattr(checked, k) for k in fields}
 
 
 def _object_pose(args):
@@ -898,14 +900,24 @@ def _grasp_options(p, model_choices=("fpc", "soft"), model_default="fpc", formul
     p.add_argument("--model", choices=list(model_choices), default=model_default)
     if formulation:
         p.add_argument("--formulation", choices=["uncertain", "conventional"], default="uncertain")
-    p.add_argument("--load", type=float, default=1.0, help="load [N] (default 1)")
-    p.add_argument("--gravity", default="0,-1,0", help="load direction (default 0,-1,0)")
-    p.add_argument("--cm-box", default="0,0,0", help="CM uncertainty half-widths [m]")
-    p.add_argument("--mu-s", type=float, default=0.3)
-    p.add_argument("--mu-m", type=float, default=0.1, help="soft-finger mu_m [m]")
-    p.add_argument("--p-max-object", type=float, default=0.003, help="P°max [m]")
-    p.add_argument("--p-max-finger", type=float, default=0.003, help="P^F_max [m]")
-    p.add_argument("--facets", type=int, default=8)
+    # Defaults: the paper's Table II setting (settings.TABLE2).
+    from jaxgrasp.core.settings import TABLE2
+
+    def vector(v):
+        return ",".join(f"{x:g}" for x in v)
+
+    p.add_argument("--load", type=float, default=TABLE2.load,
+                   help=f"load [N] (default {TABLE2.load:g})")
+    p.add_argument("--gravity", default=vector(TABLE2.gravity),
+                   help=f"load direction (default {vector(TABLE2.gravity)})")
+    p.add_argument("--cm-box", default=vector(TABLE2.cm_deviation),
+                   help="CM uncertainty half-widths [m]")
+    p.add_argument("--mu-s", type=float, default=TABLE2.mu_s)
+    p.add_argument("--mu-m", type=float, default=TABLE2.mu_m, help="soft-finger mu_m [m]")
+    p.add_argument("--p-max-object", type=float, default=TABLE2.p_max_object, help="P°max [m]")
+    p.add_argument("--p-max-finger", type=float, default=TABLE2.p_max_finger,
+                   help="P^F_max [m]")
+    p.add_argument("--facets", type=int, default=TABLE2.facets)
 
 
 def _posture_options(p):

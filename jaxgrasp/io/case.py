@@ -4,7 +4,7 @@ A case is one JSON object (schema in the README, "Grasp-case files"). Every
 field is validated; unknown fields are refused. A mistake raises `CaseError`
 naming the field and what was expected; the CLI prints it on one line.
 
-Limits (`RANGES` and the constants below), so that no accepted case can
+Limits (`settings.RANGES`, `settings.MAX_FACETS` and the constants below), so that no accepted case can
 overflow float64 in LP (29), make it too ill-scaled to solve or too large to
 build: a case of at most MAX_CASE_BYTES nested at most MAX_JSON_DEPTH deep,
 no key twice in an object; every number within its field's range; 3 to MAX_FACETS facets, at most
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from jaxgrasp.core import frames, grasp, rews
+from jaxgrasp.core.settings import MAX_FACETS, MAX_MAGNITUDE, RANGES
 from jaxgrasp.core.types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
                                  chain_indices)
 
@@ -34,37 +35,14 @@ contacts on 128 joints with every dJ/dq entry written out."""
 MAX_JSON_DEPTH = 32
 """Deepest nesting of arrays and objects (a case needs 7: contacts[c].jacobian_dq[a][k][l])."""
 
-MAX_MAGNITUDE = 1e9
-"""Largest |x| of a number of a case that has no range of its own (`RANGES`)."""
-
 MIN_POSITIVE = 1e-9
 """Smallest largest entry of a contact Jacobian's position rows unless they
 are all 0: (26) takes their pseudo-inverse."""
-
-RANGES = {
-    "position": (10.0, None), "rews.cm_deviation": (10.0, None),
-    "p_max_object": (1.0, None), "p_max_finger": (1.0, None),
-    "radius": (1e9, 1e-6), "mu_s": (1e3, 1e-6), "mu_m": (10.0, 1e-5),
-    "tau_max": (1e6, 1e-6), "stiffness": (1e9, 1e-6),
-    "rews.load": (1e6, 1e-6), "rews.vertices": (1e6, None),
-    "jacobian": (1e3, None), "jacobian_dq": (1e3, None),
-}
-"""(largest |x|, smallest value of a positive quantity) per field (SI units:
-m, N, N m, rad): a hand's sizes, forces and torques with a margin of several
-orders of magnitude, narrow enough that LP (29) of any accepted case stays
-within what float64 and HiGHS solve (a torque limit of 1e-9 beside 1e9, or a
-CM box of 1e9 m, gave LPs that HiGHS could not). A contact field's key is its
-name without the contact's index."""
-
 
 def _range(field: str):
     name = field.split("].")[-1] if "]." in field else field
     return RANGES.get(name, (MAX_MAGNITUDE, None))
 
-
-MAX_FACETS = 64
-"""Most sides of the linearised friction cone: 64 facets are within
-1 - cos(pi / 64) = 0.12 % of the circular cone, and the LP grows with them."""
 
 MAX_LP_ROWS = 2**16
 """Most rows of the case's LP (29) as its grasp family builds it (facets and

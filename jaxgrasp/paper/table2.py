@@ -25,13 +25,14 @@ from jaxgrasp.robot import contacts as contacts_lib
 from jaxgrasp.robot import ik, objects
 from jaxgrasp.robot import hand as hand_lib
 from jaxgrasp.runtime import programs
+from jaxgrasp.core.settings import TABLE2
 from jaxgrasp.solve import solve
 
 RADIUS = 0.038
-LOAD = 1.0
-P_MAX = 0.003
-MU_S, MU_M = 0.3, 0.1
-FACETS = 8
+LOAD = TABLE2.load
+P_MAX = TABLE2.p_max_object
+MU_S, MU_M = TABLE2.mu_s, TABLE2.mu_m
+FACETS = TABLE2.facets
 
 # The paper's Table II (internal wrenches [fx, fy, fz(, phi)] per contact, and rho).
 # Soft/proposed C1 fz printed as 0.535 is a typo for 0.053 (docs/paper.md).
@@ -107,7 +108,7 @@ def _build_table2_problem(hand, q, model: ContactModel, formulation: Formulation
     fingers = tuple(hand.finger_index(f) for f in STANDIN_FINGERS)
     contacts = contacts_lib.posture_contacts(hand, q, cylinder(), fingers, model).contacts
     return contacts_lib.grasp_problem(
-        contacts, hand, model=model, formulation=formulation, load=LOAD, gravity=(0.0, -1.0, 0.0),
+        contacts, hand, model=model, formulation=formulation, load=LOAD, gravity=TABLE2.gravity,
         mu_s=MU_S, mu_m=MU_M, p_max_object=P_MAX, p_max_finger=P_MAX, facets=FACETS)
 
 

@@ -21,7 +21,6 @@ object frame, as the Table II stand-in is).
 from __future__ import annotations
 
 import functools
-import inspect
 from typing import NamedTuple
 
 import jax
@@ -29,6 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp.core import frames, rews
+from jaxgrasp.core import settings as settings_lib
+from jaxgrasp.core.settings import TABLE2
 from jaxgrasp.robot import objects
 from jaxgrasp.robot import hand as hand_lib
 from jaxgrasp.core.types import (ContactModel, Contacts, Formulation, GraspProblem, NmuFriction,
@@ -132,14 +133,14 @@ def posture_contacts_at(hand: hand_lib.Hand, data, obj, fingers: tuple, model: C
 
 # grasp_problem's keyword arguments that only fill arrays of the GraspProblem
 # (`grasp_data`), and those that fix its structure (the LP's shape and code).
-DATA_SETTINGS = ("load", "gravity", "cm_deviation", "mu_s", "mu_m", "p_max_object",
-                 "p_max_finger")
-STRUCTURE_SETTINGS = ("model", "formulation", "facets", "nmu_friction")
+DATA_SETTINGS = settings_lib.DATA_FIELDS
+STRUCTURE_SETTINGS = settings_lib.STRUCTURE_FIELDS
 
 
-def grasp_data(*, model="fpc", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
-               cm_deviation=(0.0, 0.0, 0.0), mu_s: float = 0.3, mu_m: float = 0.1,
-               p_max_object: float = 0.003, p_max_finger: float = 0.003) -> dict:
+def grasp_data(*, model=TABLE2.model, load: float = TABLE2.load, gravity=TABLE2.gravity,
+               cm_deviation=TABLE2.cm_deviation, mu_s: float = TABLE2.mu_s,
+               mu_m: float = TABLE2.mu_m, p_max_object: float = TABLE2.p_max_object,
+               p_max_finger: float = TABLE2.p_max_finger) -> dict:
     """The array fields of one grasp's GraspProblem set by the settings (numpy
     and floats):
     rews (nv, 6), the distinct vertices of (3) for the load along `gravity` with
@@ -152,11 +153,10 @@ def grasp_data(*, model="fpc", load: float = 1.0, gravity=(0.0, -1.0, 0.0),
 
 
 def normal_structure(structure: dict) -> dict:
-    """Every STRUCTURE_SETTINGS entry, the defaults of `grasp_problem` filled
+    """Every STRUCTURE_SETTINGS entry, the defaults (`settings.TABLE2`) filled
     in and each value in one spelling ("fpc" or ContactModel.FPC, 8 or 8.0),
     so that equal structures are equal static data of a compiled program."""
-    defaults = inspect.signature(grasp_problem).parameters
-    full = {k: structure.get(k, defaults[k].default) for k in STRUCTURE_SETTINGS}
+    full = {k: structure.get(k, getattr(TABLE2, k)) for k in STRUCTURE_SETTINGS}
     return {"model": ContactModel(full["model"]).value,
             "formulation": Formulation(full["formulation"]).value,
             "facets": int(full["facets"]),
@@ -173,13 +173,17 @@ def split_settings(settings: dict) -> tuple[dict, dict]:
         raise ValueError(f"problem_settings: unknown key {unknown[0]!r}; expected one of "
                          f"{', '.join(known)}")
     structure = normal_structure({k: v for k, v in settings.items() if k in STRUCTURE_SETTINGS})
-    data = grasp_data(model=structure["model"],
-                      **{k: v for k, v in settings.items() if k in DATA_SETTINGS})
-    return structure, data
+    values = {k: v for k, v in settings.items() if k in DATA_SETTINGS}
+    try:
+        settings_lib.GraspSettings(**structure, **values).checked()
+    except settings_lib.SettingsError as e:
+        raise ValueError(f"problem_settings: {e}") from None
+    return structure, grasp_data(model=structure["model"], **values)
 
 
-def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model="fpc",
-                  formulation="uncertain", facets: int = 8, nmu_friction="equivalent",
+def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model=TABLE2.model,
+                  formulation=TABLE2.formulation, facets: int = TABLE2.facets,
+                  nmu_friction=TABLE2.nmu_friction,
                   batch: int | None = None, with_stiffness: bool | None = None,
                   data: dict | None = None, **settings) -> GraspProblem:
     """The core's GraspProblem for contacts from a posture (batch: leading size

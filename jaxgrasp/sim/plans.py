@@ -15,6 +15,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.core.settings import TABLE2
 from jaxgrasp.core.types import Status
 from jaxgrasp.robot import contacts as contacts_lib
 from jaxgrasp.sim import simulate
@@ -59,7 +60,7 @@ def fingertip_bodies(hand, fingers) -> tuple:
 
 def perturbation_of(settings: dict) -> simulate.Perturbation:
     """Trial perturbations within the grasp settings' P_max and CM box."""
-    return simulate.Perturbation(p_max=settings.get("p_max_object", 0.003),
+    return simulate.Perturbation(p_max=settings.get("p_max_object", TABLE2.p_max_object),
                                  cm_box=tuple(settings.get("cm_deviation", (0.0,) * 3)))
 
 
@@ -68,11 +69,12 @@ def scene_for(hand, hand_xml: str, obj, fingers, settings: dict, model: str,
               object_pose=contacts_lib.IDENTITY) -> simulate.Scene:
     """The trial scene of grasp settings (keyword arguments of
     contacts.grasp_problem) for one contact model."""
-    if tuple(settings.get("gravity", (0.0, -1.0, 0.0))) != (0.0, -1.0, 0.0):
+    if tuple(settings.get("gravity", TABLE2.gravity)) != TABLE2.gravity:
         raise ValueError("gravity: the simulated scene lifts against -y; expected 0,-1,0")
     return simulate.build_scene(hand_xml, obj, hand.joint_names, fingertip_bodies(hand, fingers),
-                                model=model, load=settings.get("load", 1.0),
-                                mu_s=settings.get("mu_s", 0.3), mu_m=settings.get("mu_m", 0.1),
+                                model=model, load=settings.get("load", TABLE2.load),
+                                mu_s=settings.get("mu_s", TABLE2.mu_s),
+                                mu_m=settings.get("mu_m", TABLE2.mu_m),
                                 timestep=schedule.timestep, collide=collide,
                                 object_pose=(np.asarray(object_pose.position),
                                              np.asarray(object_pose.quat)))

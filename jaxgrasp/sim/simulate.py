@@ -71,6 +71,7 @@ import warnings
 import mujoco
 import numpy as np
 
+from jaxgrasp.core.settings import TABLE2
 from jaxgrasp.robot import objects
 
 GRAVITY = 9.81
@@ -96,9 +97,9 @@ class Schedule:
     approach_m: float = 0.004
 
 
-def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = 1.0, mu_s: float = 0.3,
-              mu_m: float = 0.1, cm_offset=(0.0, 0.0, 0.0), object_offset=(0.0, 0.0, 0.0),
-              timestep: float = 0.001, sections: int = SECTIONS,
+def scene_xml(hand_xml: str, obj, model: str = "fpc", load: float = TABLE2.load,
+              mu_s: float = TABLE2.mu_s, mu_m: float = TABLE2.mu_m, cm_offset=(0.0, 0.0, 0.0),
+              object_offset=(0.0, 0.0, 0.0), timestep: float = 0.001, sections: int = SECTIONS,
               object_pose=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) -> str:
     """The trial scene (module docstring) from a hand MJCF text whose world frame is
     the object frame (as the stand-in's is). object_offset [m]: the object's
@@ -184,7 +185,8 @@ class Scene:
 
 
 def build_scene(hand_xml: str, obj, joint_names, fingertip_bodies, *, model: str = "fpc",
-                load: float = 1.0, mu_s: float = 0.3, mu_m: float = 0.1, timestep: float = 0.001,
+                load: float = TABLE2.load, mu_s: float = TABLE2.mu_s, mu_m: float = TABLE2.mu_m,
+                timestep: float = 0.001,
                 sections: int = SECTIONS, collide: str = "fingertips",
                 object_pose=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) -> Scene:
     """Compile the scene of `scene_xml` once; trials then set the object's offset,
@@ -268,7 +270,7 @@ class Perturbation:
     uniform in [mass_fraction_min, 1] x load, its CM uniform in the CM box
     (half-widths [m])."""
 
-    p_max: float = 0.003
+    p_max: float = TABLE2.p_max_object
     mass_fraction_min: float = 0.5
     cm_box: tuple = (0.0, 0.0, 0.0)
 
