@@ -20,7 +20,7 @@ from jaxgrasp.core.types import (LP, ContactModel, Contacts, Formulation,  # noq
 __version__ = "0.1.0"
 
 __all__ = [
-    "LP", "Auto", "ContactModel", "Contacts", "Formulation", "FusedIPM", "GraspProblem",
-    "GraspSettings", "GraspSolution", "HiGHS", "IPM", "PDHG", "LPSolution", "LPStatus", "NmuFriction", "Solver",
-    "Status", "TABLE2", "enable_cache", "solve", "solve_many",
+    "Auto", "ContactModel", "Contacts", "Formulation", "FusedIPM", "GraspProblem", "GraspSettings",
+    "GraspSolution", "HiGHS", "IPM", "LP", "LPSolution", "LPStatus", "NmuFriction", "PDHG",
+    "Solver", "Status", "TABLE2", "enable_cache", "solve", "solve_many",
 ]
