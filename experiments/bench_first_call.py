@@ -17,7 +17,7 @@ by side, the trees alternating, --repeats times) and runs:
   friction-infeasible), with the PDHG and with the IPM, each twice, with the
   seconds of its steps (`step_seconds`: solve, phase 1);
 - sensitivity: what `jaxgrasp solve configs/cases/table2_all.jsonl --sensitivity`
-  runs (`cli.solve_all` of the four Table II cases, HiGHS): without, then with
+  runs (`cli.cases.solve_all` of the four Table II cases, HiGHS): without, then with
   the sensitivities, then with them again. Its "rho" is rho* followed by every
   derivative, flattened (so that trees must agree on them too).
 Reported per call: seconds, backend compilations (jax.monitoring) and their
@@ -86,7 +86,7 @@ def worker(part):
                         "status": np.asarray(r.verified.status).tolist()}
             call(name, run)
     elif part == "sensitivity":
-        from jaxgrasp import cli
+        from jaxgrasp.cli import cases as cli_cases
         from jaxgrasp.io.case import decode, parse_case
         from jaxgrasp.lp import HiGHS
 
@@ -95,7 +95,7 @@ def worker(part):
         for name, flag in (("solve, no sensitivity", False), ("with --sensitivity", True),
                            ("with --sensitivity, again", True)):
             def run(flag=flag):
-                records = cli.solve_all(problems, HiGHS(), sensitivities=flag)
+                records = cli_cases.solve_all(problems, HiGHS(), sensitivities=flag)
                 values = [r["rho"] for r in records]
                 for r in records:
                     sens = r.get("sensitivity") or {}

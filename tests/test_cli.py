@@ -154,7 +154,7 @@ def test_solve_sensitivity_json_and_summary(tmp_path, capsys):
     import numpy as np
     from conftest import random_problem
     from jaxgrasp.io.case import parse_case, problem_to_case
-    from jaxgrasp.cli import format_solution
+    from jaxgrasp.cli.cases import format_solution
     from jaxgrasp.lp import HiGHS
     from jaxgrasp.sensitivity import sensitivity
 

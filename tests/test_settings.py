@@ -33,7 +33,7 @@ def test_every_default_of_the_api_and_the_cli_is_table2s():
     from jaxgrasp.cli import build_parser
 
     args = build_parser().parse_args(["case", "--keyframe", "table2"])
-    from jaxgrasp.cli import _problem_settings
+    from jaxgrasp.cli.common import _problem_settings
 
     assert _problem_settings(args) == {k: getattr(TABLE2, k) for k in (
         "model", "formulation", "load", "gravity", "cm_deviation", "mu_s", "mu_m",
