@@ -79,8 +79,9 @@ def _problem_settings(args) -> dict:
     checked by settings.GraspSettings (the limits case files have too)."""
     from jaxgrasp.core.settings import GraspSettings, SettingsError
 
+    # simulate's --model both runs each model: checked as the stricter soft finger.
     wanted = GraspSettings(
-        model=args.model, formulation=getattr(args, "formulation", "uncertain"), load=args.load,
+        model="soft" if args.model == "both" else args.model, formulation=getattr(args, "formulation", "uncertain"), load=args.load,
         gravity=tuple(_floats(args.gravity, _opt(args, "gravity"), 3)),
         cm_deviation=tuple(_floats(args.cm_box, _opt(args, "cm_box"), 3)), mu_s=args.mu_s,
         mu_m=args.mu_m, p_max_object=args.p_max_object, p_max_finger=args.p_max_finger,
@@ -92,7 +93,7 @@ def _problem_settings(args) -> dict:
         raise UsageError(f"{option}: {e.message}") from None
     fields = ("model", "formulation", "load", "gravity", "cm_deviation", "mu_s", "mu_m",
               "p_max_object", "p_max_finger", "facets")
-    return {k: getattr(checked, k) for k in fields}
+    return {**{k: getattr(checked, k) for k in fields}, "model": args.model}
 
 
 def _object_pose(args):
