@@ -5,6 +5,7 @@ rho* to 1e-7 relative (float64, on every case) or 1e-4 (float32, on 99 % of
 the 500 cases, and no case off by more than 1e-2)."""
 
 import fcntl
+import functools
 import hashlib
 import types
 from pathlib import Path
@@ -28,6 +29,7 @@ _FIELDS = ("status", "rho", "violation")
 _BATCH = {}
 
 
+@functools.lru_cache(maxsize=1)
 def _key():
     here = Path(__file__).resolve().parent
     tests = b"".join((here / name).read_bytes() for name in ("solver_accuracy.py", "conftest.py"))

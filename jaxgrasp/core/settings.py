@@ -93,9 +93,10 @@ class GraspSettings:
         """These settings with every value checked and in one spelling
         (enum values as strings, numbers as floats, vectors as tuples);
         SettingsError naming the first field that is out of its limits."""
-        soft = _choice("model", self.model, ContactModel) == ContactModel.SOFT.value
+        model = _choice("model", self.model, ContactModel)
+        soft = model == ContactModel.SOFT.value
         return GraspSettings(
-            model=_choice("model", self.model, ContactModel),
+            model=model,
             formulation=_choice("formulation", self.formulation, Formulation),
             facets=_facets(self.facets),
             nmu_friction=_choice("nmu_friction", self.nmu_friction, NmuFriction),

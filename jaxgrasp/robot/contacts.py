@@ -175,10 +175,10 @@ def split_settings(settings: dict) -> tuple[dict, dict]:
     structure = normal_structure({k: v for k, v in settings.items() if k in STRUCTURE_SETTINGS})
     values = {k: v for k, v in settings.items() if k in DATA_SETTINGS}
     try:
-        settings_lib.GraspSettings(**structure, **values).checked()
+        checked = settings_lib.GraspSettings(**structure, **values).checked()
     except settings_lib.SettingsError as e:
         raise ValueError(f"problem_settings: {e}") from None
-    return structure, grasp_data(model=structure["model"], **values)
+    return structure, grasp_data(**{k: getattr(checked, k) for k in ("model", *values)})
 
 
 def grasp_problem(contacts: Contacts, hand: hand_lib.Hand, *, model=TABLE2.model,
