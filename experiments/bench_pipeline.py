@@ -66,6 +66,7 @@ from jaxgrasp.robot import contacts, objects
 from jaxgrasp.robot import hand as hand_lib  # noqa: E402
 from jaxgrasp.lp import IPM, PDHG, HiGHS, LPStatus  # noqa: E402
 from jaxgrasp.lp import ipm as ipm_lib  # noqa: E402
+from jaxgrasp.lp import fused as fused_lib  # noqa: E402
 from jaxgrasp.lp.fused import FusedIPM  # noqa: E402
 from jaxgrasp.lp.value import optimal_value  # noqa: E402
 from jaxgrasp.solve import solve  # noqa: E402
@@ -117,6 +118,7 @@ SOLVERS = [("pdhg f64", PDHG()), ("pdhg f32", PDHG(dtype="float32")), ("ipm f64"
            ("ipm f64 polish unstaged (before)", _IPMUnstagedPolish()),
            ("ipm f64 with bound rows (before)", _IPMBoundRows()),
            ("fused-ipm f64", FusedIPM()),
+           ("fused-ipm f64 iterations only", FusedIPM(whole=False)),
            *((f"fused-ipm f64 block {b} warps {w}", FusedIPM(block=b, num_warps=w))
              for b in (1, 2, 4, 8, 16, 32, 64) for w in (1, 2, 4, 8))]
 
@@ -213,7 +215,7 @@ def floor(lp_shape, iterations, peaks, dtype_bytes, method="pdhg"):
     (n^3 / 3), and about 6 products with A or A^T for the predictor and corrector
     right-hand sides and steps (12 m n flops); it reads A about 7 times."""
     m, n = lp_shape
-    if method in ("ipm", "fused-ipm"):
+    if method.startswith(("ipm", "fused-ipm")):
         flops = 2 * m * n * n + n ** 3 // 3 + 12 * m * n + 20 * m
         words = 7 * m * n + 10 * (m + n)
     else:
@@ -222,10 +224,18 @@ def floor(lp_shape, iterations, peaks, dtype_bytes, method="pdhg"):
     out = {"flops_per_iteration": flops, "bytes_per_iteration": words * dtype_bytes,
            "iterations_median": iterations,
            "flops_per_solve": flops * iterations, "bytes_per_solve": words * dtype_bytes * iterations}
-    if method == "fused-ipm":
-        # The fused kernel reads A, b, c and the start once and writes the
+    if method == "fused-ipm-iterations":
+        # The iteration kernel reads A, b, c and the start once and writes the
         # iterate once: (m n + 2 m + n) words in, (3 m + 2 n) out.
         out["bytes_per_solve"] = (m * n + 5 * m + 3 * n) * dtype_bytes
+    elif method == "fused-ipm":
+        # The whole-solve kernel reads A, b, c and a flag once, (m n + m + n + 1)
+        # words, and writes x, y and 8 results, (m + n + 8); besides the
+        # iterations it scales (10 Ruiz passes and one more, about 4 m n flops
+        # each) and polishes once (the Gram matrix, m n^2; about 10 products
+        # with A or A^T, 20 m n; and the n x n pseudo-inverse, about 40 n^3).
+        out["bytes_per_solve"] = (m * n + 2 * (m + n) + 9) * dtype_bytes
+        out["flops_per_solve"] += 11 * 4 * m * n + 2 * m * n * n + 20 * m * n + 40 * n ** 3
     if peaks:
         key = "fp64" if dtype_bytes == 8 else "fp32"
         out["lps_per_s_compute_floor"] = peaks[key] / out["flops_per_solve"]
@@ -358,7 +368,8 @@ def run_case(name, hand, sizes, args, rows, save, device):
             if solver is not None:
                 entry["floor"] = floor(row["lp_shape"], float(np.median(iterations)),
                                        card_peaks(device), 8 if "f64" in label else 4,
-                                       label.split()[0])
+                                       "fused-ipm-iterations" if "iterations only" in label
+                                       else label.split()[0])
             if isinstance(solver, IPM):
                 entry["steps_s"] = ipm_steps(solver, jax.tree_util.tree_map(
                     lambda a: a[:chunk], lp), size / chunk)
@@ -483,11 +494,19 @@ def _passes(fn, parts, passes, ready):
 
 
 def ipm_steps(solver, lp, scale):
-    """Seconds of an IPM's (or the fused IPM's) three steps on one chunk of
-    LPs, times `scale` (chunks per batch): the start (Ruiz scaling, the
-    starting point), the iterations (the rounds, or the fused kernel), and
-    the staged polish; each the fastest of STAGE_REPEATS after a warm-up."""
+    """Seconds of an IPM's (or the fused IPM's) steps on one chunk of LPs,
+    times `scale` (chunks per batch), each the fastest of STAGE_REPEATS after
+    a warm-up: the start (Ruiz scaling, the starting point), the iterations
+    (the rounds, or the fused kernel), and the staged polish; for the fused
+    IPM's whole-solve kernel, the kernel and the polish retries after it."""
     mask = jnp.ones(lp.c.shape[0], bool)
+    if isinstance(solver, FusedIPM) and solver.whole:
+        block, interpret = solver._launch(*lp.A.shape[1:], lp.c.shape[0])
+        _, kernel = timed(lambda: fused_lib.solve_whole(
+            solver, lp, mask, block=block, num_warps=solver.num_warps, interpret=interpret))
+        _, total = timed(lambda: solver.solve(lp))
+        return {"kernel (whole solve)": kernel * scale,
+                "polish retries and host check": max(total - kernel, 0.0) * scale}
     lane, start = timed(lambda: ipm_lib._start_batch(solver, lp, None, None, mask))
     done, iterate = timed(lambda: solver._iterate(lane))
     _, finish = timed(lambda: solver._finish_staged(done))

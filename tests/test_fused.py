@@ -1,7 +1,8 @@
-"""The fused IPM kernel (lp/fused.py): interpreted here, it iterates every lane
-as the batched IPM's while loop does (same iterations, same statuses, the
-same point to rounding), and it lowers for CUDA through Pallas's Triton
-backend, the path it takes on a GPU."""
+"""The fused IPM kernels (lp/fused.py): interpreted here, the whole-solve
+kernel solves every lane as the batched IPM does (same iterations, same
+statuses, the same point to rounding, HiGHS's optimal values), the iteration
+kernel iterates as the batched IPM's while loop, and both lower for CUDA
+through Pallas's Triton backend, the path they take on a GPU."""
 
 import jax
 import jax.numpy as jnp
@@ -23,12 +24,16 @@ def grasp_lps():
     """24 FPC and 12 soft-finger grasp LPs (graspable, over the limits and
     friction-infeasible ones, so optimal and infeasible LPs)."""
     build = jax.jit(jax.vmap(build_program))
-    return {model: build(random_grasp_batch(model, 3, count, 300)).lp
-            for model, count in (("fpc", 24), ("soft", 12))}
+    lps = {model: build(random_grasp_batch(model, 3, count, 300)).lp
+           for model, count in (("fpc", 24), ("soft", 12))}
+    lps["fpc4"] = build(random_grasp_batch("fpc", 4, 16, 301)).lp
+    return lps
 
 
-@pytest.mark.parametrize("model", ["fpc", "soft"])
+@pytest.mark.parametrize("model", ["fpc", "fpc4", "soft"])
 def test_fused_iterations_equal_the_batched_ipm_lane_by_lane(grasp_lps, model):
+    """FPC LPs (51 x 4, 60 x 7) run the whole-solve kernel, soft-finger ones
+    (above WHOLE_MAX_ROWS) the iteration kernel."""
     lp = grasp_lps[model]
     mask = np.ones(lp.c.shape[0], bool)
     mask[3] = False  # a skipped lane
@@ -48,6 +53,29 @@ def test_fused_iterations_equal_the_batched_ipm_lane_by_lane(grasp_lps, model):
     np.testing.assert_array_equal(np.asarray(got.status)[mask], np.asarray(highs.status)[mask])
     np.testing.assert_allclose(np.asarray(got.objective)[solved],
                                np.asarray(highs.objective)[solved], rtol=1e-9, atol=1e-12)
+
+
+def test_whole_solve_kernel_retries_the_polish_where_the_first_ratio_fails(grasp_lps):
+    """A first active-set ratio that takes every row (1e-30: the polish's
+    projection onto all rows fails) leaves every lane to the kernel's later
+    attempts (its branch), and for n > JACOBI_MAX to the batched polish after
+    it: the statuses and optimal values are HiGHS's, every optimal lane
+    polished."""
+    ratios = (1e-30, 1.0)
+    for model in ("fpc", "fpc4"):
+        lp = grasp_lps[model]
+        m, n = lp.A.shape[1:]
+        assert fused.kernel_shape(m, n)[0] <= fused.WHOLE_MAX_ROWS
+        only_first = FusedIPM(block=8, polish_ratios=ratios[:1]).solve(lp)
+        got = FusedIPM(block=8, polish_ratios=ratios).solve(lp)
+        highs = HiGHS().solve(jax.tree_util.tree_map(np.asarray, lp))
+        optimal = np.asarray(highs.status) == LPStatus.OPTIMAL
+        assert optimal.sum() >= 6
+        assert not np.asarray(only_first.polished)[optimal].any()
+        np.testing.assert_array_equal(np.asarray(got.status), np.asarray(highs.status))
+        assert np.asarray(got.polished)[optimal].all()
+        np.testing.assert_allclose(np.asarray(got.objective)[optimal],
+                                   np.asarray(highs.objective)[optimal], rtol=1e-9, atol=1e-12)
 
 
 def test_fused_state_after_a_cap_equals_the_vmapped_loop(grasp_lps):
@@ -94,23 +122,28 @@ def test_lps_beyond_the_kernel_run_the_ipm_rounds():
     np.testing.assert_array_equal(np.asarray(got.x), np.asarray(ref.x))
 
 
-@pytest.mark.parametrize("model", ["fpc", "soft"])
-def test_fused_kernel_lowers_for_cuda_through_triton(grasp_lps, model):
-    """The GPU path: lowered for CUDA (no GPU needed), the kernel becomes one
+@pytest.mark.parametrize("model", ["fpc", "fpc4", "soft"])
+def test_fused_kernels_lower_for_cuda_through_triton(grasp_lps, model):
+    """The GPU path: lowered for CUDA (no GPU needed), each kernel becomes one
     Triton custom call; an operation Pallas's Triton backend lacks fails here."""
     lp = jax.tree_util.tree_map(lambda a: a[:8], grasp_lps[model])
     cfg = FusedIPM()
-    lane = _start_batch(cfg, lp, None, None, jnp.ones(8, bool))
     rows, _ = fused.kernel_shape(*lp.A.shape[1:])
+    block = fused.default_block(rows, False)
+    lane = _start_batch(cfg, lp, None, None, jnp.ones(8, bool))
 
-    def run(lane):
-        return fused.iterate(cfg, lane, jnp.int32(cfg.max_iters),
-                             block=fused.default_block(rows, False), num_warps=4,
+    def iterations(lane):
+        return fused.iterate(cfg, lane, jnp.int32(cfg.max_iters), block=block, num_warps=4,
                              interpret=False)
 
-    exported = jax.export.export(
-        jax.jit(run), platforms=["cuda"],
-        disabled_checks=[jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(lane)
-    text = exported.mlir_module()
-    assert text.count("__gpu$xla.gpu.triton") == 1
-    assert "fused_ipm" in text
+    def whole(lp):
+        return fused.solve_whole(cfg, lp, jnp.ones(8, bool), block=block, num_warps=4,
+                                 interpret=False)
+
+    for fn, arg, name in ((iterations, lane, "fused_ipm"), (whole, lp, "fused_ipm_solve")):
+        exported = jax.export.export(
+            jax.jit(fn), platforms=["cuda"],
+            disabled_checks=[jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(arg)
+        text = exported.mlir_module()
+        assert text.count("__gpu$xla.gpu.triton") == 1
+        assert name in text and (name == "fused_ipm_solve") == ("fused_ipm_solve" in text)

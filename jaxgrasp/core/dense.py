@@ -142,6 +142,32 @@ def jacobi_rotation(apq, app, aqq):
     return c, t * c
 
 
+def jacobi_sweep_entries(A, V=None):
+    """One cyclic Jacobi sweep of a symmetric n x n matrix given as a list of
+    rows of entries (scalars, or arrays of one shape: a block of lanes, as in
+    the fused IPM kernel, `lp/fused.py`): every off-diagonal entry rotated to
+    zero once (`jacobi_rotation`). V: the eigenvector rows accumulated so far,
+    or None. Returns (A, V) in the same form."""
+    n = len(A)
+    A = [list(row) for row in A]
+    V = [list(row) for row in V] if V is not None else None
+    for p in range(n - 1):
+        for q in range(p + 1, n):
+            c, s = jacobi_rotation(A[p][q], A[p][p], A[q][q])
+            # A <- R^T A R (and V <- V R) with the rotation R in the (p, q) plane.
+            for k in range(n):
+                akp, akq = A[k][p], A[k][q]
+                A[k][p], A[k][q] = c * akp - s * akq, s * akp + c * akq
+            for k in range(n):
+                apk, aqk = A[p][k], A[q][k]
+                A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
+            if V is not None:
+                for k in range(n):
+                    vkp, vkq = V[k][p], V[k][q]
+                    V[k][p], V[k][q] = c * vkp - s * vkq, s * vkp + c * vkq
+    return A, V
+
+
 def symmetric_eigen(S, sweeps=None, vectors=True):
     """Eigenvalues w (n,) and eigenvectors V (n, n) (columns; S = V diag(w) V^T)
     of a small symmetric S by cyclic Jacobi rotations, unrolled (V is None
@@ -163,20 +189,7 @@ def symmetric_eigen(S, sweeps=None, vectors=True):
         M, Vm = state
         A = [[M[i, j] for j in range(n)] for i in range(n)]
         V = [[Vm[i, j] for j in range(n)] for i in range(n)] if vectors else None
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                c, s = jacobi_rotation(A[p][q], A[p][p], A[q][q])
-                # A <- R^T A R (and V <- V R) with the rotation R in the (p, q) plane.
-                for k in range(n):
-                    akp, akq = A[k][p], A[k][q]
-                    A[k][p], A[k][q] = c * akp - s * akq, s * akp + c * akq
-                for k in range(n):
-                    apk, aqk = A[p][k], A[q][k]
-                    A[p][k], A[q][k] = c * apk - s * aqk, s * apk + c * aqk
-                if vectors:
-                    for k in range(n):
-                        vkp, vkq = V[k][p], V[k][q]
-                        V[k][p], V[k][q] = c * vkp - s * vkq, s * vkp + c * vkq
+        A, V = jacobi_sweep_entries(A, V)
         return _stack_rows(A), (_stack_rows(V) if vectors else Vm)
 
     # One sweep unrolled, the sweeps looped: a small graph to compile and to differentiate.
