@@ -9,11 +9,12 @@ Measured (docs/benchmarks.md):
   |phi| rows) HiGHS one LP at a time is faster than every batched solver (the
   IPM: 0.6x), so those go to HiGHS. The fused kernel runs interpreted on a CPU,
   slower than the IPM's XLA loop (0.86x at 256 LPs), so it is not chosen there;
-- on an H100, the fused IPM kernel (`FusedIPM`) at B = 10^5 ran 4.43 M FPC
-  three-contact LPs/s against the IPM's 2.27 M, 2.59 M four-contact against
-  1.59 M, and 0.46 M soft-finger three-contact LPs/s against 0.15 M, every
-  status HiGHS's; so on a GPU every LP the kernel takes goes to it, and larger
-  ones to the IPM (FPC) or HiGHS (soft), as on the CPU.
+- on an H100, the fused IPM (`FusedIPM`) at B = 10^5 ran 7.69 M FPC
+  three-contact LPs/s (its whole-solve kernel) against the IPM's 2.53 M,
+  3.44 M four-contact against 1.69 M, and 0.46 M soft-finger three-contact
+  LPs/s (its iteration kernel) against 0.14 M, every status HiGHS's; so on a
+  GPU every LP the kernel takes goes to it, and larger ones to the IPM (FPC)
+  or HiGHS (soft), as on the CPU.
 """
 
 from __future__ import annotations
