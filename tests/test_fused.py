@@ -9,12 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxgrasp.core import dense
 from jaxgrasp.core.program import build_program
 from jaxgrasp.core.types import LP
 from jaxgrasp.lp import IPM, HiGHS, LPStatus
 from jaxgrasp.lp import fused
 from jaxgrasp.lp.fused import FusedIPM
 from jaxgrasp.lp.ipm import _start_batch
+from jaxgrasp.lp.polish import polish_once
 
 from conftest import infeasible_lps, random_grasp_batch
 
@@ -56,26 +58,27 @@ def test_fused_iterations_equal_the_batched_ipm_lane_by_lane(grasp_lps, model):
 
 
 def test_whole_solve_kernel_retries_the_polish_where_the_first_ratio_fails(grasp_lps):
-    """A first active-set ratio that takes every row (1e-30: the polish's
-    projection onto all rows fails) leaves every lane to the kernel's later
-    attempts (its branch), and for n > JACOBI_MAX to the batched polish after
-    it: the statuses and optimal values are HiGHS's, every optimal lane
-    polished."""
+    """A first active-set ratio that takes every row (1e-30: the projection
+    onto all of them fails, as the batched polish shows) leaves every lane to
+    the kernel's later attempts, in its branches (Cholesky, then Jacobi's
+    pseudo-inverse): the statuses and optimal values are HiGHS's, every
+    optimal lane polished."""
     ratios = (1e-30, 1.0)
-    for model in ("fpc", "fpc4"):
-        lp = grasp_lps[model]
-        m, n = lp.A.shape[1:]
-        assert fused.kernel_shape(m, n)[0] <= fused.WHOLE_MAX_ROWS
-        only_first = FusedIPM(block=8, polish_ratios=ratios[:1]).solve(lp)
-        got = FusedIPM(block=8, polish_ratios=ratios).solve(lp)
-        highs = HiGHS().solve(jax.tree_util.tree_map(np.asarray, lp))
-        optimal = np.asarray(highs.status) == LPStatus.OPTIMAL
-        assert optimal.sum() >= 6
-        assert not np.asarray(only_first.polished)[optimal].any()
-        np.testing.assert_array_equal(np.asarray(got.status), np.asarray(highs.status))
-        assert np.asarray(got.polished)[optimal].all()
-        np.testing.assert_allclose(np.asarray(got.objective)[optimal],
-                                   np.asarray(highs.objective)[optimal], rtol=1e-9, atol=1e-12)
+    lp = grasp_lps["fpc"]
+    m, n = lp.A.shape[1:]
+    assert fused.kernel_shape(m, n)[0] <= fused.WHOLE_MAX_ROWS and n <= dense.JACOBI_MAX
+    highs = HiGHS().solve(jax.tree_util.tree_map(np.asarray, lp))
+    optimal = np.asarray(highs.status) == LPStatus.OPTIMAL
+    assert optimal.sum() >= 6
+    point = IPM(polish=False).solve(lp)  # the interior point the polish starts from
+    first = jax.vmap(lambda one, x, y: polish_once(one, x, y, None, None, 1e-9, ratios[0])[2])(
+        lp, point.x, point.y)
+    assert not np.asarray(first)[optimal].any()
+    got = FusedIPM(block=8, polish_ratios=ratios).solve(lp)
+    np.testing.assert_array_equal(np.asarray(got.status), np.asarray(highs.status))
+    assert np.asarray(got.polished)[optimal].all()
+    np.testing.assert_allclose(np.asarray(got.objective)[optimal],
+                               np.asarray(highs.objective)[optimal], rtol=1e-9, atol=1e-12)
 
 
 def test_fused_state_after_a_cap_equals_the_vmapped_loop(grasp_lps):

@@ -57,9 +57,13 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
     # In chunks of 128: the same ranking as the in-memory one.
     assert main(["rank", "--n", "256", "--seed", "0", "--top", "3", "--chunk-size", "128",
                  "--simulate", "--sim-top", "2", "--sim-trials", "2", "--sim-engine", "c",
-                 "--out", str(tmp_path)]) == 0
+                 "--metrics", "min_singular_value", "--out", str(tmp_path)]) == 0
     records = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert len(records) == 256
+    # --metrics: every reachable record carries the metric, the summary its correlation.
+    assert all((r["min_singular_value"] is None) == (r["status"] == "unreachable")
+               and (r["min_singular_value"] is None or r["min_singular_value"] > 0)
+               for r in records)
     ranked = [r for r in records if r["rank"] is not None]
     assert [r["rank"] for r in ranked] == list(range(1, len(ranked) + 1))
     assert [r["index"] for r in ranked] == [int(i) for i in setup[2].order]
@@ -83,14 +87,43 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
                                                             + sim["counts"]["B"]) / 2
     summary = json.loads((tmp_path / "rank_summary.json").read_text())
     assert summary["simulation"]["simulated"] == 2
+    assert -1 <= summary["metrics_spearman_with_rho"]["min_singular_value"] <= 1
     # Changing only the simulation options and the display-only --top re-renders the
     # finished sweep: nothing is computed again, no --restart needed.
     capsys.readouterr()
     assert main(["rank", "--n", "256", "--seed", "0", "--top", "5", "--chunk-size", "128",
-                 "--out", str(tmp_path)]) == 0
+                 "--metrics", "min_singular_value", "--out", str(tmp_path)]) == 0
     captured = capsys.readouterr()
     assert "2 of 2 chunks were already done" in captured.err
     assert "top 5 by rho*" in captured.out
     again = [json.loads(line) for line in (tmp_path / "rank.jsonl").read_text().splitlines()]
     assert all(r.get("simulation") is None for r in again)
     assert [r["index"] for r in again] == [r["index"] for r in records]
+
+
+def test_classical_metrics_of_candidates_are_qhulls_and_numpys(setup):
+    """`rank --metrics`: each candidate's epsilon from its own contacts, in the
+    object frame, equals Qhull's; its smallest singular value numpy's; an
+    unreachable candidate gets NaN (None in its record)."""
+    from jaxgrasp.core import grasp
+    from jaxgrasp.planning import quality
+
+    _, _, ranking = setup
+    result = ranking.result
+    picked = np.concatenate([ranking.order[:5], np.flatnonzero(~np.asarray(result.reachable))[:1]])
+    problem = jax.tree_util.tree_map(lambda a: a[picked], result.problem)
+    reachable = np.asarray(result.reachable)[picked]
+    assert reachable[:5].all() and not reachable[5]
+    values = rank.classical_metrics(problem, reachable, ("epsilon_l1", "min_singular_value"))
+    c = problem.contacts
+    for k in range(5):
+        W = quality.contact_wrenches(c.position[k], c.normal[k], float(problem.mu_s[k]),
+                                     problem.facets)
+        assert values["epsilon_l1"][k] == pytest.approx(max(quality.epsilon_hull(W), 0.0),
+                                                        rel=1e-7, abs=1e-9)
+        G = grasp.grasp_matrix_numpy(np.asarray(c.position[k]), np.asarray(c.normal[k]),
+                                     problem.model)
+        assert values["min_singular_value"][k] == pytest.approx(
+            np.linalg.svd(G, compute_uv=False)[-1], rel=1e-10)
+    assert np.isnan(values["epsilon_l1"][5]) and np.isnan(values["min_singular_value"][5])
+    assert (values["epsilon_l1"][:5] > 0).any()

@@ -46,6 +46,7 @@ from jaxgrasp.cli.sweeps import (_run_options, _sampling_options, _simulate_opti
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxgrasp.planning import quality
     from jaxgrasp.io.config import OptionParser
 
     parser = OptionParser(prog="jaxgrasp", description=__doc__.split("\n\n")[0])
@@ -78,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png, "
                       "config.toml; the run's manifest and chunks)")
     p.add_argument("--top", type=int, default=10)
+    p.add_argument("--metrics", nargs="*", default=[], choices=quality.METRICS, metavar="NAME",
+                   help="classical quality metrics to add to every record and compare with "
+                   "rho* (29) in the summary: " + ", ".join(quality.METRICS))
     _simulate_options(p)
     p.set_defaults(func=cmd_rank, parser=p)
     p = sub.add_parser("search", help="posture search from candidates that are friction-"

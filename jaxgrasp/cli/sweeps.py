@@ -206,7 +206,7 @@ def cmd_rank(args) -> int:
 
     def work(indices):
         result = candidates.evaluate(hand, obj, sampled, settings, indices=indices, solver=solver)
-        return rank.score(result, hand, settings, solver)
+        return rank.score(result, hand, settings, solver, args.metrics)
 
     run = _sweep(args, list(range(args.n)), work, "candidates", "scores.jsonl")
     if not run.complete:
@@ -248,6 +248,9 @@ def cmd_rank(args) -> int:
     print(f"Spearman rank correlation of (29) and (6) over {found['solved_by_both']} candidates: "
           f"{spearman}; {len(found['swapped_pairs_in_top'])} pairs of the top {args.top} swap "
           f"order under (6); {best}")
+    for name, value in found["metrics_spearman_with_rho"].items():
+        print(f"Spearman correlation of {name} with rho* of (29): "
+              f"{'n/a' if value is None else format(value, '.3f')}")
     print(f"wrote {out / 'rank.jsonl'}, {out / 'rank_summary.json'}, {out / 'rank.png'} "
           f"(sampling {sampled.seconds:.1f} s, scoring {sum(run.seconds):.1f} s)")
     return 0

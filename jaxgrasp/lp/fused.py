@@ -405,6 +405,25 @@ def _solve_kernel(cfg: IPM, m: int, n: int, *refs):
                           objective, finite.astype(dtype)], len(_RESULTS))
 
 
+def _launch_blocks(kernel, inputs, widths, out_widths, *, block, num_warps, interpret, name):
+    """One pallas_call of `kernel` over the blocks of `block` lanes: inputs
+    (padded, widths[i]) arrays, outputs of out_widths, the dtype of the first
+    input; Triton's compiler parameters on a GPU."""
+    from jax.experimental import pallas as pl
+
+    padded, dtype = inputs[0].shape[0], inputs[0].dtype
+    tile = lambda k: pl.BlockSpec((block, k), lambda i: (i, 0))  # noqa: E731
+    params = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as pl_triton
+        params["compiler_params"] = pl_triton.CompilerParams(num_warps=num_warps, num_stages=1)
+    return pl.pallas_call(
+        kernel, grid=(padded // block,), in_specs=[tile(w) for w in widths],
+        out_specs=[tile(w) for w in out_widths],
+        out_shape=[jax.ShapeDtypeStruct((padded, w), dtype) for w in out_widths],
+        interpret=interpret, name=name, **params)(*inputs)
+
+
 @functools.partial(jax.jit, static_argnames=("cfg", "block", "num_warps", "interpret"))
 def solve_whole(cfg: IPM, lp: LP, active, *, block: int, num_warps: int, interpret: bool):
     """The whole solve of a batch of free LPs in the kernel (`_solve_kernel`):
@@ -412,8 +431,6 @@ def solve_whole(cfg: IPM, lp: LP, active, *, block: int, num_warps: int, interpr
     polish might still finish (optimal or unconverged, finite, active);
     `FusedIPM.solve` gives them the batched polish where the kernel had no
     pseudo-inverse (n > dense.JACOBI_MAX)."""
-    from jax.experimental import pallas as pl
-
     dtype = jnp.dtype(cfg.dtype) if cfg.dtype else jnp.result_type(lp.A)
     A, b, c = (jnp.asarray(a, dtype) for a in (lp.A, lp.b, lp.c))
     lanes_count, m, n = A.shape
@@ -425,20 +442,10 @@ def solve_whole(cfg: IPM, lp: LP, active, *, block: int, num_warps: int, interpr
 
     flags = pad(jnp.asarray(active, dtype)[:, None], len(_RESULTS))  # padding lanes inactive
     inputs = [pad(A[:, :, j], rows) for j in range(n)] + [pad(b, rows), pad(c, width), flags]
-    tile = lambda k: pl.BlockSpec((block, k), lambda i: (i, 0))  # noqa: E731
-    widths = [rows] * n + [rows, width, len(_RESULTS)]
-    out_widths = [width, rows, len(_RESULTS)]
-    params = {}
-    if not interpret:
-        from jax.experimental.pallas import triton as pl_triton
-        params["compiler_params"] = pl_triton.CompilerParams(num_warps=num_warps, num_stages=1)
-    x, y, res = pl.pallas_call(
-        functools.partial(_solve_kernel, cfg, m, n),
-        grid=(padded // block,),
-        in_specs=[tile(w) for w in widths],
-        out_specs=[tile(w) for w in out_widths],
-        out_shape=[jax.ShapeDtypeStruct((padded, w), dtype) for w in out_widths],
-        interpret=interpret, name="fused_ipm_solve", **params)(*inputs)
+    x, y, res = _launch_blocks(
+        functools.partial(_solve_kernel, cfg, m, n), inputs,
+        [rows] * n + [rows, width, len(_RESULTS)], [width, rows, len(_RESULTS)],
+        block=block, num_warps=num_warps, interpret=interpret, name="fused_ipm_solve")
     k = lambda name: res[:lanes_count, _RESULTS.index(name)]  # noqa: E731
     status = k("status").astype(jnp.int32)
     polished = k("polished") > 0
@@ -512,8 +519,6 @@ def iterate(cfg: IPM, lane: IPMLane, cap, *, block: int, num_warps: int,
     at most (a traced integer). Returns the lanes with their iterates advanced
     until each is done or at cap, as the vmapped loop leaves them.
     """
-    from jax.experimental import pallas as pl
-
     ext, st = lane.ext, lane.state
     lanes_count, m, n = ext.A.shape
     rows, width = kernel_shape(m, n)
@@ -536,20 +541,11 @@ def iterate(cfg: IPM, lane: IPMLane, cap, *, block: int, num_warps: int,
     inputs = columns + [pad(ext.b, rows), pad(ext.c, width), pad(st.x, width),
                         pad(st.s, rows, 1.0), pad(st.y, rows), pad(st.Ax, rows),
                         pad(st.ATy, width), scalars]
-    tile = lambda k: pl.BlockSpec((block, k), lambda i: (i, 0))  # noqa: E731
-    widths = [rows] * n + [rows, width, width, rows, rows, rows, width, len(_SCALARS)]
-    out_widths = [width, rows, rows, rows, width, len(_SCALARS)]
-    params = {}
-    if not interpret:
-        from jax.experimental.pallas import triton as pl_triton
-        params["compiler_params"] = pl_triton.CompilerParams(num_warps=num_warps, num_stages=1)
-    x, s, y, Ax, ATy, sc = pl.pallas_call(
-        functools.partial(_iterate_kernel, cfg, m, n),
-        grid=(padded // block,),
-        in_specs=[tile(w) for w in widths],
-        out_specs=[tile(w) for w in out_widths],
-        out_shape=[jax.ShapeDtypeStruct((padded, w), dtype) for w in out_widths],
-        interpret=interpret, name="fused_ipm", **params)(*inputs)
+    x, s, y, Ax, ATy, sc = _launch_blocks(
+        functools.partial(_iterate_kernel, cfg, m, n), inputs,
+        [rows] * n + [rows, width, width, rows, rows, rows, width, len(_SCALARS)],
+        [width, rows, rows, rows, width, len(_SCALARS)],
+        block=block, num_warps=num_warps, interpret=interpret, name="fused_ipm")
     k = lambda name: sc[:lanes_count, _SCALARS.index(name)]  # noqa: E731
     state = st.replace(
         x=x[:lanes_count, :n], s=s[:lanes_count, :m], y=y[:lanes_count, :m],

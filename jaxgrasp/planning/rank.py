@@ -6,7 +6,10 @@ Scores per candidate (all batched):
   max_load_N: the largest supportable load, settings' load / rho* (homogeneity, docs/paper.md);
   max_cm_mm: the largest CM box half-width (x and z, as in Sec. V-A) at the settings'
     load with rho <= 1 (the capacity LP, `capacity.cm_directions`);
-  rho_conventional: rho* of (6) for the same contacts.
+  rho_conventional: rho* of (6) for the same contacts;
+  and, asked for by name (`metrics`), the classical quality metrics of
+  `planning.quality` (epsilon_l1, epsilon_linf, robust_epsilon,
+  wrench_space_volume, min_singular_value).
 Unsolved scores are None with the candidate's status (never NaN in records).
 `agreement` compares the uncertainty-aware ranking with the conventional one:
 Spearman's rank correlation over candidates solved by both, and the pairs among
@@ -21,6 +24,7 @@ import numpy as np
 import scipy.stats
 
 from jaxgrasp import capacity
+from jaxgrasp.planning import quality
 from jaxgrasp.core.types import Formulation, Status
 from jaxgrasp.planning import candidates
 from jaxgrasp.solve import solve
@@ -41,6 +45,19 @@ class Ranking:
     max_cm_mm: np.ndarray
     status: np.ndarray
     result: candidates.CandidateResult | None = None
+    metrics: dict = dataclasses.field(default_factory=dict)  # name -> (n,) NaN where unset
+
+    def metrics_spearman(self) -> dict:
+        """Spearman's correlation of each classical metric with rho* of (29)
+        over the candidates that have both (None below 3): a good metric
+        correlates negatively, lower rho* being better."""
+        out = {}
+        for name, values in self.metrics.items():
+            both = np.isfinite(values) & np.isfinite(self.rho_uncertain)
+            out[name] = (float(scipy.stats.spearmanr(values[both],
+                                                     self.rho_uncertain[both]).statistic)
+                         if both.sum() >= 3 else None)
+        return out
 
 
 def _solved(status):
@@ -51,9 +68,11 @@ def _num(value):
     return None if not np.isfinite(value) else float(value)
 
 
-def score(result: candidates.CandidateResult, hand, settings: dict, solver=None) -> list[dict]:
+def score(result: candidates.CandidateResult, hand, settings: dict, solver=None,
+          metrics=()) -> list[dict]:
     """The candidates' records (`CandidateResult.records`) with their scores:
-    rho_uncertain, rho_conventional, max_load_N, max_cm_mm (None where unsolved).
+    rho_uncertain, rho_conventional, max_load_N, max_cm_mm (None where unsolved),
+    and each of `metrics` (`quality.METRICS`; None where unreachable).
     `result` must be of formulation (29) (`rank` and the CLI make it so)."""
     status = np.asarray(result.solution.status)
     rho = np.where(_solved(status), np.asarray(result.solution.rho), np.nan)
@@ -71,10 +90,27 @@ def score(result: candidates.CandidateResult, hand, settings: dict, solver=None)
     max_load = np.where(_solved(status), load / rho, np.where(
         status == Status.FRICTION_INFEASIBLE, 0.0, np.nan))
     rows = result.records(hand)
+    values = classical_metrics(problem, np.asarray(result.reachable), metrics)
     for i, row in enumerate(rows):
         row.update(rho_uncertain=_num(rho[i]), rho_conventional=_num(rho_conv[i]),
-                   max_load_N=_num(max_load[i]), max_cm_mm=_num(max_cm[i]))
+                   max_load_N=_num(max_load[i]), max_cm_mm=_num(max_cm[i]),
+                   **{name: _num(v[i]) for name, v in values.items()})
     return rows
+
+
+def classical_metrics(problem, reachable, metrics) -> dict:
+    """{name: (B,) values, NaN where unreachable} of `quality.grasp_metrics`
+    for a batch of candidate problems (their contacts, friction and P_max)."""
+    if not metrics:
+        return {}
+    c = problem.contacts
+    shape = np.shape(c.position)[:1]
+    values = quality.grasp_metrics(
+        c.position, c.normal, np.broadcast_to(np.asarray(problem.mu_s), shape), metrics,
+        model=problem.model, mu_m=np.broadcast_to(np.asarray(problem.mu_m), shape),
+        facets=problem.facets,
+        p_max=np.broadcast_to(np.asarray(problem.p_max_object), shape))
+    return {name: np.where(reachable, v, np.nan) for name, v in values.items()}
 
 
 def from_records(rows: list[dict], result=None) -> Ranking:
@@ -86,17 +122,18 @@ def from_records(rows: list[dict], result=None) -> Ranking:
     rho = column("rho_uncertain")
     solved = np.flatnonzero(_solved(status))
     order = solved[np.argsort(rho[solved], kind="stable")]
+    names = [name for name in quality.METRICS if rows and name in rows[0]]
     return Ranking(order=order, rho_uncertain=rho, rho_conventional=column("rho_conventional"),
                    max_load=column("max_load_N"), max_cm_mm=column("max_cm_mm"), status=status,
-                   result=result)
+                   result=result, metrics={name: column(name) for name in names})
 
 
-def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None):
+def rank(hand, obj, fingers, n, settings: dict, seed: int = 0, solver=None, metrics=()):
     """Generate n candidates and score every reachable one, in memory; returns
     (Ranking, scored records). The CLI runs `score` on chunks (sweep.run)."""
     settings = {**settings, "formulation": "uncertain"}
     result = candidates.generate(hand, obj, fingers, n, settings, seed=seed, solver=solver)
-    rows = score(result, hand, settings, solver)
+    rows = score(result, hand, settings, solver, metrics)
     return from_records(rows, result), rows
 
 
@@ -114,6 +151,7 @@ def agreement(ranking: Ranking, top: int = 10) -> dict:
     where = (int(np.flatnonzero(ranking.order == conventional_best)[0])
              if conventional_best is not None and conventional_best in ranking.order else None)
     return {"solved_by_both": int(both.sum()), "spearman": rho_s, "top": top,
+            "metrics_spearman_with_rho": ranking.metrics_spearman(),
             "swapped_pairs_in_top": swaps, "conventional_best": conventional_best,
             "conventional_best_rank_by_29": where}
 
