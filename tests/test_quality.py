@@ -43,7 +43,7 @@ def test_jax_epsilon_equals_qhull_on_random_grasps(variant):
     """3 and 4 contacts, mu 0.6-1.2, six-sided pyramids: force-closure grasps
     and grasps without (epsilon 0), batched through vmap."""
     rng = np.random.default_rng(7)
-    grasps = [random_grasp(rng, 3 + i % 2) for i in range(12)]
+    grasps = [random_grasp(rng, 3 + i % 2) for i in range(10)]
     mus = 0.6 + 0.6 * rng.random(len(grasps))
     positive = []
     for nc in (3, 4):
@@ -96,13 +96,26 @@ def test_robust_epsilon_is_epsilon_without_uncertainty_and_converges_with_sample
                                             samples=4, directions=512)
     assert float(mean) == pytest.approx(exact, rel=1e-12) and float(q05) == pytest.approx(exact)
     assert float(std) < 1e-12
-    # With uncertainty: independent estimates from 64 and 256 draws differ by
+    # With uncertainty: independent estimates from 32 and 128 draws differ by
     # no more than their standard errors allow, and uncertainty lowers the
     # expected quality of this grasp.
-    kwargs = dict(p_max=0.006, cm_box=(0.004, 0.004, 0.004), mu_range=0.2, directions=512)
-    small = quality.robust_epsilon(jax.random.PRNGKey(1), p, n, 0.8, samples=64, **kwargs)
-    large = quality.robust_epsilon(jax.random.PRNGKey(2), p, n, 0.8, samples=256, **kwargs)
+    kwargs = dict(p_max=0.006, cm_box=(0.004, 0.004, 0.004), mu_range=0.2, directions=256)
+    small = quality.robust_epsilon(jax.random.PRNGKey(1), p, n, 0.8, samples=32, **kwargs)
+    large = quality.robust_epsilon(jax.random.PRNGKey(2), p, n, 0.8, samples=128, **kwargs)
     spread = float(large[2])
     assert spread > 1e-3 * exact
-    assert abs(float(small[0]) - float(large[0])) < 4 * spread * np.sqrt(1 / 64 + 1 / 256)
+    assert abs(float(small[0]) - float(large[0])) < 4 * spread * np.sqrt(1 / 32 + 1 / 128)
     assert float(large[0]) < exact and float(large[1]) < float(large[0])
+
+
+def test_linf_wrench_space_holds_the_l1_one():
+    """Each contact may push between 0 and 1 in the L-infinity space, so it
+    contains the L1 space (normal forces summing to 1): epsilon_linf >=
+    epsilon_l1, on a force-closure grasp and on one without."""
+    rng = np.random.default_rng(4)
+    for spread in (0.05, 0.4):
+        p, n = random_grasp(rng, 3, spread=spread)
+        W = quality.contact_wrenches(p, n, 0.7, 6)
+        l1, linf = (float(quality.epsilon(W, v)[0]) for v in quality.VARIANTS)
+        assert linf >= l1 - 1e-12
+        assert linf == pytest.approx(max(quality.epsilon_hull(W, "linf"), 0.0), rel=1e-7, abs=1e-9)

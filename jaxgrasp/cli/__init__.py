@@ -7,8 +7,10 @@
                                            the grasp case of a hand posture on an object
   jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out DIR
                                            sample N contact sets, IK, rho* for each
-  jaxgrasp rank --hand H --object O --n N [--top K] --out DIR
+  jaxgrasp rank --hand H --object O --n N [--top K] [--metrics NAME ...] --out DIR
                                            rank candidates by rho* (29), max load, max CM deviation
+  jaxgrasp score --hand H --object O --n N --out DIR
+                                           rank with every classical metric (epsilon, robust epsilon, ...)
   jaxgrasp search --hand H --object O --n N [--steps S] [--target T] --out DIR
                                            posture search where (29) fails or rho* > 1
   jaxgrasp capacity CASE(.json|.jsonl) (--load | --cm-box DX,DY,DZ | --force FX,FY,FZ) [--json]
@@ -74,16 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
     _sampling_options(p, 4096, "output folder (candidates.jsonl, one record per candidate; "
                       "config.toml; the run's manifest and chunks)")
     p.set_defaults(func=cmd_candidates, parser=p)
-    p = sub.add_parser("rank", help="rank sampled candidates by rho* (29), max load, max CM",
-                       allow_abbrev=False)
-    _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png, "
-                      "config.toml; the run's manifest and chunks)")
-    p.add_argument("--top", type=int, default=10)
-    p.add_argument("--metrics", nargs="*", default=[], choices=quality.METRICS, metavar="NAME",
-                   help="classical quality metrics to add to every record and compare with "
-                   "rho* (29) in the summary: " + ", ".join(quality.METRICS))
-    _simulate_options(p)
-    p.set_defaults(func=cmd_rank, parser=p)
+    for name, metrics, text in (
+            ("rank", [], "rank sampled candidates by rho* (29), max load, max CM"),
+            ("score", list(quality.METRICS), "rank sampled candidates with every classical "
+             "quality metric beside rho* (29): rank --metrics with all of them")):
+        p = sub.add_parser(name, help=text, allow_abbrev=False)
+        _sampling_options(p, 1024, "output folder (rank.jsonl, rank_summary.json, rank.png, "
+                          "config.toml; the run's manifest and chunks)")
+        p.add_argument("--top", type=int, default=10)
+        p.add_argument("--metrics", nargs="*", default=metrics, choices=quality.METRICS,
+                       metavar="NAME", help="classical quality metrics to add to every record "
+                       "and compare with rho* (29) in the summary (default: "
+                       + (", ".join(metrics) or "none") + "; any of "
+                       + ", ".join(quality.METRICS) + ")")
+        _simulate_options(p)
+        p.set_defaults(func=cmd_rank, parser=p)
     p = sub.add_parser("search", help="posture search from candidates that are friction-"
                        "infeasible or cannot grasp (optax), re-verified by HiGHS",
                        allow_abbrev=False)

@@ -271,8 +271,9 @@ def _gram_pinv_apply(ops: _Block, M, rcond, jacobi: bool):
     S = [[G[max(i, j)][min(i, j)] for j in range(n)] for i in range(n)]
     one, zero = jnp.ones_like(G[0][0]), jnp.zeros_like(G[0][0])
     V = [[one if i == j else zero for j in range(n)] for i in range(n)]
-    for _ in range(dense.jacobi_sweeps(n)):
-        S, V = dense.jacobi_sweep_entries(S, V)
+    # The sweeps looped, one traced (a smaller kernel to compile).
+    S, V = jax.lax.fori_loop(0, dense.jacobi_sweeps(n),
+                             lambda _, SV: dense.jacobi_sweep_entries(*SV), (S, V))
     w = [S[k][k] for k in range(n)]
     top = functools.reduce(jnp.maximum, w)
     keep = [wk > (rcond ** 2) * top for wk in w]

@@ -13,8 +13,9 @@ that both halves are in N and the metrics do not depend on the length unit.
   +-mu_m about the normal (the vertices of |f_t| / mu + |phi| / mu_m <= f_n).
 - Ferrari-Canny epsilon: the radius of the largest origin-centred ball in the
   grasp wrench space, the hull of the union of the primitive wrenches (L1:
-  the contact normal forces sum to at most 1) or of their Minkowski sum
-  (L-infinity: each contact's normal force is at most 1); 0 where the origin
+  the contact normal forces sum to at most 1) or the Minkowski sum of each
+  contact's hull of its primitive wrenches and 0 (L-infinity: each contact's
+  normal force is at most 1); 0 where the origin
   is not inside (no force closure). Exact from the hull's facets by Qhull
   (`epsilon_hull`, scipy, one grasp on the CPU: the reference), and batched
   in JAX (`epsilon`): epsilon is the minimum over unit directions u of the
@@ -89,12 +90,13 @@ def _check_variant(variant: str):
 
 def wrench_space_points(wrenches, variant: str) -> np.ndarray:
     """The points whose hull is the grasp wrench space (host, numpy): the union
-    of the primitive wrenches (l1), or every sum of one per contact (linf:
-    g^nc points)."""
+    of the primitive wrenches (l1), or every sum of one point per contact,
+    each a primitive wrench or 0 (linf: (g + 1)^nc points)."""
     _check_variant(variant)
     W = np.asarray(wrenches, float)
     if variant == "l1":
         return W.reshape(-1, 6)
+    W = np.concatenate([W, np.zeros((W.shape[0], 1, 6))], axis=1)  # a contact may push 0
     points = W[0]
     for contact in W[1:]:
         points = (points[:, None, :] + contact[None, :, :]).reshape(-1, 6)
@@ -141,7 +143,7 @@ def support(wrenches, u, variant: str = "l1"):
     projections = wrenches @ u  # (nc, g)
     if variant == "l1":
         return jnp.max(projections)
-    return jnp.sum(jnp.max(projections, axis=1))
+    return jnp.sum(jnp.maximum(jnp.max(projections, axis=1), 0.0))  # each contact may push 0
 
 
 @functools.lru_cache(maxsize=None)
@@ -158,7 +160,8 @@ def _smooth_support(wrenches, u, variant, temperature):
     projections = wrenches @ u
     if variant == "l1":
         return temperature * jax.nn.logsumexp(projections.reshape(-1) / temperature)
-    return jnp.sum(temperature * jax.nn.logsumexp(projections / temperature, axis=1))
+    padded = jnp.concatenate([projections, jnp.zeros_like(projections[:, :1])], axis=1)
+    return jnp.sum(temperature * jax.nn.logsumexp(padded / temperature, axis=1))
 
 
 @functools.partial(jax.jit, static_argnames=("variant", "directions", "starts", "steps",
@@ -215,12 +218,14 @@ def _facet_towards(wrenches, u, variant):
     dtype = wrenches.dtype
     if variant == "l1":  # W v <= 1
         A, b, c = wrenches.reshape(-1, 6), jnp.ones(nc * g, dtype), -u
-    else:  # w_ij . v <= t_i, sum t_i <= 1: variables (v, t)
+    else:  # w_ij . v <= t_i, 0 <= t_i, sum t_i <= 1: variables (v, t)
         pick = jnp.repeat(jnp.eye(nc, dtype=dtype), g, axis=0)
         A = jnp.concatenate([jnp.concatenate([wrenches.reshape(-1, 6), -pick], axis=1),
+                             jnp.concatenate([jnp.zeros((nc, 6), dtype),
+                                              -jnp.eye(nc, dtype=dtype)], axis=1),
                              jnp.concatenate([jnp.zeros((1, 6), dtype),
                                               jnp.ones((1, nc), dtype)], axis=1)])
-        b = jnp.concatenate([jnp.zeros(nc * g, dtype), jnp.ones(1, dtype)])
+        b = jnp.concatenate([jnp.zeros(nc * g + nc, dtype), jnp.ones(1, dtype)])
         c = jnp.concatenate([-u, jnp.zeros(nc, dtype)])
     out = IPM().solve_lane(LP(c=c, A=A, b=b))
     v = out.x[:6]
