@@ -60,14 +60,16 @@ def reference(model, nc, count):
     return batch, ref
 
 
-def compare(solver, rtol, fraction, reverse=False):
-    """Asserts the statuses, rho* and violations of every group; returns each
-    group's largest relative rho* error and its LP shape. reverse: the groups
-    in the other order (the two PDHG modules run at once, each solving the
-    references the other has not yet solved)."""
+def compare(solver, rtol, fraction, reverse=False, groups=None):
+    """Asserts the statuses, rho* and violations of every group (or of
+    `groups`, a part of them); returns each group's largest relative rho*
+    error and its LP shape. reverse: the groups in the other order (the two
+    PDHG modules run at once, each solving the references the other has not
+    yet solved)."""
     counts = np.zeros(len(Status), int)
     errors, every_error = {}, []
-    for group in GROUPS[::-1] if reverse else GROUPS:
+    chosen = GROUPS if groups is None else groups
+    for group in chosen[::-1] if reverse else chosen:
         batch, ref = reference(*group)
         out = solve(batch, solver=solver)
         status, ref_status = np.asarray(out.status), np.asarray(ref.status)
@@ -85,6 +87,8 @@ def compare(solver, rtol, fraction, reverse=False):
         np.testing.assert_allclose(np.asarray(out.violation)[lp_infeasible],
                                    np.asarray(ref.violation)[lp_infeasible], rtol=max(rtol, 1e-6))
         counts += np.bincount(ref_status, minlength=len(Status))
+    if groups is not None:  # a part of the set: its mix of statuses is not asserted
+        return errors
     assert counts.sum() >= 500
     # The fraction is of all the solved cases: a group of 20 to 100 would
     # otherwise allow no case at all beyond rtol, where a float32 solve's

@@ -32,10 +32,11 @@ def grasp_lps():
     return lps
 
 
-@pytest.mark.parametrize("model", ["fpc", "fpc4", "soft"])
+@pytest.mark.parametrize("model", ["fpc", "soft"])
 def test_fused_iterations_equal_the_batched_ipm_lane_by_lane(grasp_lps, model):
-    """FPC LPs (51 x 4, 60 x 7) run the whole-solve kernel, soft-finger ones
-    (above WHOLE_MAX_ROWS) the iteration kernel."""
+    """FPC LPs run the whole-solve kernel, soft-finger ones (above
+    WHOLE_MAX_ROWS) the iteration kernel (FPC LPs of four contacts, 60 x 7,
+    go through the whole-solve kernel in test_solver_accuracy.py)."""
     lp = grasp_lps[model]
     mask = np.ones(lp.c.shape[0], bool)
     mask[3] = False  # a skipped lane

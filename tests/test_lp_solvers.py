@@ -181,6 +181,10 @@ def test_ipm_non_finite_and_masked_lanes_do_not_hold_up_the_batch():
     good = np.array([0, 3, 4, 5])
     ref = HiGHS().solve(jax.tree_util.tree_map(lambda a: a[good], lp))
     np.testing.assert_allclose(np.asarray(out.objective)[good], ref.objective, rtol=1e-9)
+    # The reference gives the non-finite lane the same status, never an answer.
+    whole = HiGHS().solve(lp, mask=mask)
+    assert [int(s) for s in whole.status] == status
+    assert np.all(np.isnan(whole.x[1])) and np.isnan(whole.objective[1])
 
 
 @pytest.mark.parametrize("floor, sizes", [(1, [64, 8, 1]), (None, [64, 64, 64])])

@@ -52,7 +52,7 @@ def test_jax_epsilon_equals_qhull_on_random_grasps(variant):
         got = np.asarray(jax.vmap(lambda w: quality.epsilon(w, variant)[0])(W))
         want = np.array([max(quality.epsilon_hull(w, variant), 0.0) for w in np.asarray(W)])
         np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
-        positive.append((want > 0).sum())
+        positive.append((want > 1e-9).sum())  # linf: the origin is on the hull without closure
     assert sum(positive) >= 4
 
 

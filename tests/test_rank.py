@@ -103,7 +103,7 @@ def test_rank_command_writes_best_first(tmp_path, capsys, setup):
 
 def test_classical_metrics_of_candidates_are_qhulls_and_numpys(setup):
     """`rank --metrics`: each candidate's epsilon from its own contacts, in the
-    object frame, equals Qhull's; its smallest singular value numpy's; an
+    object frame, equals Qhull's; its smallest singular value numpy's (torque rows / L); an
     unreachable candidate gets NaN (None in its record)."""
     from jaxgrasp.core import grasp
     from jaxgrasp.planning import quality
@@ -118,11 +118,12 @@ def test_classical_metrics_of_candidates_are_qhulls_and_numpys(setup):
     c = problem.contacts
     for k in range(5):
         W = quality.contact_wrenches(c.position[k], c.normal[k], float(problem.mu_s[k]),
-                                     problem.facets)
+                                     problem.facets, tangent=c.tangent[k])
         assert values["epsilon_l1"][k] == pytest.approx(max(quality.epsilon_hull(W), 0.0),
                                                         rel=1e-7, abs=1e-9)
         G = grasp.grasp_matrix_numpy(np.asarray(c.position[k]), np.asarray(c.normal[k]),
                                      problem.model)
+        G[3:] /= np.max(np.linalg.norm(np.asarray(c.position[k]), axis=1))  # torques / L
         assert values["min_singular_value"][k] == pytest.approx(
             np.linalg.svd(G, compute_uv=False)[-1], rel=1e-10)
     assert np.isnan(values["epsilon_l1"][5]) and np.isnan(values["min_singular_value"][5])

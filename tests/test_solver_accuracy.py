@@ -17,14 +17,14 @@ def test_ipm_float64_matches_highs():
 
 
 def test_fused_ipm_float64_matches_highs():
-    """The fused IPM, its kernel interpreted (lp/fused.py): HiGHS's status on
-    every case; rho* within 1e-9 on the groups whose LPs run in the kernel
-    (FPC with 3 and 4 contacts, soft with 3), within the IPM's 1e-7 on the
-    larger ones, which run the IPM's rounds."""
-    errors = compare(FusedIPM(), rtol=1e-7, fraction=1.0)
-    in_kernel = {group: err for group, (err, n, m) in errors.items() if fits(m, n)}
-    assert set(in_kernel) == {("fpc", 3, 100), ("fpc", 4, 100), ("soft", 3, 100)}
-    assert max(in_kernel.values()) <= 1e-9, in_kernel
+    """The fused IPM, its kernels interpreted (lp/fused.py), on the groups
+    whose LPs run in them (FPC with 3 and 4 contacts: the whole-solve kernel;
+    soft with 3: the iteration kernel): HiGHS's status on every case, rho*
+    within 1e-9. (The larger groups run the IPM's rounds, the test above.)"""
+    groups = [("fpc", 3, 100), ("fpc", 4, 100), ("soft", 3, 100)]
+    errors = compare(FusedIPM(), rtol=1e-9, fraction=1.0, groups=groups)
+    assert set(errors) == set(groups)
+    assert all(fits(m, n) for _, n, m in errors.values())
 
 
 @pytest.mark.parametrize("group", GROUPS[:1])

@@ -114,6 +114,8 @@ class HiGHS:
         mask (batch,) bool: lanes to solve; the others get status SKIPPED.
         lower, upper (batch, n) or (n,): bounds on x (default free). x0, y0 are
         accepted for interface compatibility and ignored (simplex starts cold).
+        A lane whose c, A or b holds NaN or inf is NOT_CONVERGED without a
+        solve (as in the batched solvers), never an answer of HiGHS's.
         """
         c, A, b = (np.asarray(a, dtype=np.float64) for a in (lp.c, lp.A, lp.b))
         single = c.ndim == 1
@@ -130,7 +132,10 @@ class HiGHS:
         iterations = np.zeros(batch, int)
         h = _new_highs()
         h.setOptionValue("solver", self.solver)
-        for i in np.flatnonzero(mask):
+        finite = (np.isfinite(c).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
+                  & np.isfinite(b).all(axis=1))
+        status[mask & ~finite] = int(LPStatus.NOT_CONVERGED)
+        for i in np.flatnonzero(mask & finite):
             # Empty rows (0 <= b, a grasp family's padding) are not passed: HiGHS
             # then solves the grasp's own LP, and their multipliers are 0.
             rows = np.any(A[i] != 0, axis=1) | (b[i] < 0)

@@ -57,7 +57,9 @@ def bootstrap_interval(statistic, *columns, resamples: int = 1000, level: float 
 
 def calibration(score, rate, bins: int = 10) -> list[dict]:
     """Success rate by score quantile bin (deciles by default): each bin's
-    score range, candidate count and mean success rate, lowest scores first."""
+    score range, candidate count and mean success rate, lowest scores first.
+    Bins have equal counts, so tied scores may fall in two bins (in input
+    order)."""
     score, rate = np.asarray(score, float), np.asarray(rate, float)
     order = np.argsort(score, kind="stable")
     out = []

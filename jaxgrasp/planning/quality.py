@@ -25,7 +25,8 @@ that both halves are in N and the metrics do not depend on the length unit.
   distance, and the smallest distance found is returned: an upper bound on
   epsilon, equal to Qhull's on the tests' random grasps.
 - `wrench_space_volume`: the L1 hull's 6-volume (Qhull).
-- `min_singular_value`: the smallest singular value of G, the simplest baseline.
+- `min_singular_value`: the smallest singular value of G (its torque rows
+  divided by L), the simplest baseline.
 - `robust_epsilon`: Dex-Net-style robust epsilon: epsilon averaged over
   Monte-Carlo draws of the contact positions (up to P_max from the plan, along
   the surface tangents), the centre of mass (the torque reference point, in a
@@ -55,20 +56,23 @@ def default_torque_length(position):
 
 
 def contact_wrenches(position, normal, mu, facets: int = 8, model=ContactModel.FPC,
-                     mu_m=None, torque_length=None):
+                     mu_m=None, torque_length=None, tangent=None):
     """Primitive wrenches (nc, g, 6) at unit normal force (module docstring).
 
     position, normal: (nc, 3), normals pointing into the object; mu: friction
     coefficient (a number or (nc,)); facets: the pyramid's edges m; model:
     FPC (g = m) or SOFT (g = m + 2, with mu_m [m], the torsional coefficient);
-    torque_length: L (default `default_torque_length`)."""
+    torque_length: L (default `default_torque_length`); tangent: (nc, 3) the
+    contacts' first tangents t1, which orient the pyramid as in the LPs
+    (default `frames.default_tangent`)."""
     position, normal = jnp.asarray(position), jnp.asarray(normal)
     nc = position.shape[0]
     mu = jnp.broadcast_to(jnp.asarray(mu, position.dtype), (nc,))
     length = default_torque_length(position) if torque_length is None else torque_length
 
-    def one(p, n, mu_i):
-        t1 = default_tangent(n)
+    tangents = jax.vmap(default_tangent)(normal) if tangent is None else jnp.asarray(tangent)
+
+    def one(p, n, mu_i, t1):
         t2 = second_tangent(n, t1)
         forces = friction.edge_directions(n, t1, t2, mu_i, facets)  # (m, 3)
         torques = forces @ skew(p).T
@@ -80,7 +84,7 @@ def contact_wrenches(position, normal, mu, facets: int = 8, model=ContactModel.F
                                                            jnp.cross(p, n) - mu_m * n])])
         return jnp.concatenate([forces, torques / length], axis=1)
 
-    return jax.vmap(one)(position, normal, mu)
+    return jax.vmap(one)(position, normal, mu, tangents)
 
 
 def _check_variant(variant: str):
@@ -174,8 +178,9 @@ def epsilon(wrenches, variant: str = "l1", directions: int = 2048, starts: int =
     temperature falls from 5 % to 1e-6 of the wrenches' scale; then the exact
     facet towards each refined direction and each of the `facet_starts` best
     sampled ones (`_facet_towards`). Returns (epsilon, the nearest facet's
-    unit normal); epsilon 0 where every LP is unbounded (the origin outside
-    the hull)."""
+    unit normal); epsilon 0 where any LP is unbounded (the origin not inside
+    the hull); where no LP converged, the smallest support value found (an
+    upper bound)."""
     _check_variant(variant)
     wrenches = jnp.asarray(wrenches)
     dirs = jnp.asarray(sphere_directions(directions), wrenches.dtype)
@@ -203,7 +208,11 @@ def epsilon(wrenches, variant: str = "l1", directions: int = 2048, starts: int =
     # One unbounded LP: the polar set is unbounded, the origin not inside.
     inside = ~jnp.any(distances == jnp.inf)
     best = jnp.argmin(jnp.where(jnp.isnan(distances), jnp.inf, distances))
-    return jnp.where(inside, distances[best], 0.0), facets[best]
+    found = jnp.isfinite(distances[best])
+    support_values = jax.vmap(lambda u: support(wrenches, u, variant))(towards)
+    value = jnp.where(found, distances[best], jnp.min(support_values))
+    direction = jnp.where(found, facets[best], towards[jnp.argmin(support_values)])
+    return jnp.where(inside, value, 0.0), direction
 
 
 def _facet_towards(wrenches, u, variant):
@@ -236,15 +245,18 @@ def _facet_towards(wrenches, u, variant):
     return v / jnp.where(ok, norm, 1.0), distance
 
 
-def min_singular_value(G):
-    """The smallest singular value of the grasp matrix G (6, nc r)."""
-    return jnp.linalg.svd(G, compute_uv=False)[..., -1]
+def min_singular_value(G, torque_length=1.0):
+    """The smallest singular value of the grasp matrix G (6, nc r), its
+    torque rows divided by torque_length (L of the module docstring, so that
+    it does not depend on the length unit; 1: G as it is)."""
+    scale = jnp.concatenate([jnp.ones(3, G.dtype), jnp.full(3, 1.0, G.dtype) / torque_length])
+    return jnp.linalg.svd(G * scale[:, None], compute_uv=False)[..., -1]
 
 
 def robust_epsilon(key, position, normal, mu, *, p_max: float, cm_box=(0.0, 0.0, 0.0),
                    mu_range: float = 0.0, samples: int = 64, facets: int = 8,
                    model=ContactModel.FPC, mu_m=None, variant: str = "l1",
-                   directions: int = 1024):
+                   directions: int = 1024, tangent=None):
     """Dex-Net-style robust epsilon of one grasp: the mean (and the 5 %
     quantile) of `epsilon` over `samples` draws, each contact moved by up to
     p_max along its tangent plane (uniform in the disc), the torque reference
@@ -259,13 +271,13 @@ def robust_epsilon(key, position, normal, mu, *, p_max: float, cm_box=(0.0, 0.0,
         k_r, k_a, k_cm, k_mu = jax.random.split(k, 4)
         radius = p_max * jnp.sqrt(jax.random.uniform(k_r, (nc,)))
         angle = 2 * jnp.pi * jax.random.uniform(k_a, (nc,))
-        t1 = jax.vmap(default_tangent)(normal)
+        t1 = jax.vmap(default_tangent)(normal) if tangent is None else tangent
         t2 = jax.vmap(second_tangent)(normal, t1)
         moved = position + (radius * jnp.cos(angle))[:, None] * t1 + (
             radius * jnp.sin(angle))[:, None] * t2
         cm = (jax.random.uniform(k_cm, (3,)) - 0.5) * jnp.asarray(cm_box, position.dtype)
         scale = 1.0 + mu_range * (2 * jax.random.uniform(k_mu, ()) - 1.0)
-        W = contact_wrenches(moved - cm, normal, mu * scale, facets, model, mu_m, length)
+        W = contact_wrenches(moved - cm, normal, mu * scale, facets, model, mu_m, length, t1)
         return epsilon(W, variant, directions)[0]
 
     values = jax.lax.map(draw, jax.random.split(key, samples), batch_size=min(samples, 64))
@@ -279,10 +291,12 @@ METRICS = ("epsilon_l1", "epsilon_linf", "robust_epsilon", "wrench_space_volume"
 
 def grasp_metrics(position, normal, mu, names=METRICS, *, model=ContactModel.FPC, mu_m=None,
                   facets: int = 8, p_max=0.0, cm_box=(0.0, 0.0, 0.0), mu_range: float = 0.2,
-                  samples: int = 32, seed: int = 0, directions: int = 1024) -> dict:
+                  samples: int = 32, seed: int = 0, directions: int = 1024,
+                  tangent=None) -> dict:
     """Every metric in `names` for a batch of grasps: position, normal (B, nc,
-    3) in the object frame (origin at the estimated centre of mass), mu (B,),
-    mu_m (B,) for the soft finger; p_max (B,) or a number, the contact
+    3) in the object frame (origin at the estimated centre of mass), tangent
+    (B, nc, 3) their first tangents (default `frames.default_tangent`), mu
+    (B,), mu_m (B,) for the soft finger; p_max (B,) or a number, the contact
     position bound the robust epsilon draws within; cm_box, mu_range: its CM
     box and friction range. Returns {name: (B,) numpy array}. epsilon and the
     robust epsilon are batched in JAX; the volume is Qhull's on the host."""
@@ -293,10 +307,15 @@ def grasp_metrics(position, normal, mu, names=METRICS, *, model=ContactModel.FPC
     position, normal = jnp.asarray(position), jnp.asarray(normal)
     batch = position.shape[0]
     mu = jnp.broadcast_to(jnp.asarray(mu, position.dtype), (batch,))
+    if model is ContactModel.SOFT and mu_m is None:
+        raise ValueError("grasp_metrics: the soft finger needs mu_m (torsion, m)")
     mu_m = (jnp.zeros(batch, position.dtype) if mu_m is None
             else jnp.broadcast_to(jnp.asarray(mu_m, position.dtype), (batch,)))
-    wrench = jax.vmap(lambda p, n, f, t: contact_wrenches(p, n, f, facets, model, t))
-    W = wrench(position, normal, mu, mu_m)
+    tangent = (jax.vmap(jax.vmap(default_tangent))(normal) if tangent is None
+               else jnp.asarray(tangent))
+    wrench = jax.vmap(lambda p, n, f, t, t1: contact_wrenches(p, n, f, facets, model, t,
+                                                              tangent=t1))
+    W = wrench(position, normal, mu, mu_m, tangent)
     out = {}
     for variant in VARIANTS:
         if f"epsilon_{variant}" in names:
@@ -305,13 +324,15 @@ def grasp_metrics(position, normal, mu, names=METRICS, *, model=ContactModel.FPC
     if "robust_epsilon" in names:
         keys = jax.random.split(jax.random.PRNGKey(seed), batch)
         p_max = jnp.broadcast_to(jnp.asarray(p_max, position.dtype), (batch,))
-        robust = jax.vmap(lambda k, p, n, f, t, r: robust_epsilon(
+        robust = jax.vmap(lambda k, p, n, f, t, r, t1: robust_epsilon(
             k, p, n, f, p_max=r, cm_box=cm_box, mu_range=mu_range, samples=samples,
-            facets=facets, model=model, mu_m=t, directions=directions)[0])
-        out["robust_epsilon"] = np.asarray(robust(keys, position, normal, mu, mu_m, p_max))
+            facets=facets, model=model, mu_m=t, directions=directions, tangent=t1)[0])
+        out["robust_epsilon"] = np.asarray(robust(keys, position, normal, mu, mu_m, p_max,
+                                                  tangent))
     if "wrench_space_volume" in names:
         out["wrench_space_volume"] = np.array([wrench_space_volume(w) for w in np.asarray(W)])
     if "min_singular_value" in names:
         G = jax.vmap(lambda p, n: grasp_matrix(p, n, model))(position, normal)
-        out["min_singular_value"] = np.asarray(min_singular_value(G))
+        lengths = jax.vmap(default_torque_length)(position)
+        out["min_singular_value"] = np.asarray(jax.vmap(min_singular_value)(G, lengths))
     return out

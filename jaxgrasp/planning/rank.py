@@ -108,7 +108,7 @@ def classical_metrics(problem, reachable, metrics) -> dict:
     values = quality.grasp_metrics(
         c.position, c.normal, np.broadcast_to(np.asarray(problem.mu_s), shape), metrics,
         model=problem.model, mu_m=np.broadcast_to(np.asarray(problem.mu_m), shape),
-        facets=problem.facets,
+        facets=problem.facets, tangent=c.tangent,
         p_max=np.broadcast_to(np.asarray(problem.p_max_object), shape))
     return {name: np.where(reachable, v, np.nan) for name, v in values.items()}
 
