@@ -47,6 +47,7 @@ from jaxgrasp.core.types import LP, is_free
 from jaxgrasp.runtime import lanes
 from .ipm import IPM, IPMLane
 from .polish import polish
+from .scaling import safe_inv_sqrt as _safe_inv_sqrt
 from .solution import LPSolution, LPStatus
 
 # Per-lane scalars of the iterate, packed as the columns of one (lanes, 8) array.
@@ -213,10 +214,6 @@ def _iterate_kernel(cfg: IPM, m: int, n: int, *refs):
     ax_out[...] = Ax
     aty_out[...] = _tile(ATy, aty_tile.shape[1])
     sc_out[...] = _tile([it, status, done, primal, dual, gap, a_max, cap], sc.shape[1])
-
-
-def _safe_inv_sqrt(v):
-    return jnp.where(v > 0, 1.0 / jnp.sqrt(jnp.where(v > 0, v, 1.0)), 1.0)
 
 
 def _scale(raw: _Block, ruiz_iters: int):

@@ -26,7 +26,8 @@ class Scaled:
     c_norm: Array  # () ||c||_2 of the unscaled LP
 
 
-def _safe_inv_sqrt(v):
+def safe_inv_sqrt(v):
+    """1 / sqrt(v) where v > 0, else 1 (an empty row or column keeps its scale)."""
     return jnp.where(v > 0, 1.0 / jnp.sqrt(jnp.where(v > 0, v, 1.0)), 1.0)
 
 
@@ -40,12 +41,12 @@ def prepare(lp: LP, lower, upper, ruiz_iters: int, power_iters: int) -> Scaled:
     def ruiz(_, scales):
         row, col = scales
         As = jnp.abs(A) * row[:, None] * col[None, :]
-        return (row * _safe_inv_sqrt(As.max(axis=1)), col * _safe_inv_sqrt(As.max(axis=0)))
+        return (row * safe_inv_sqrt(As.max(axis=1)), col * safe_inv_sqrt(As.max(axis=0)))
 
     row, col = jax.lax.fori_loop(0, ruiz_iters, ruiz, (row, col))
     As = jnp.abs(A) * row[:, None] * col[None, :]
-    row = row * _safe_inv_sqrt(As.sum(axis=1))
-    col = col * _safe_inv_sqrt(As.sum(axis=0))
+    row = row * safe_inv_sqrt(As.sum(axis=1))
+    col = col * safe_inv_sqrt(As.sum(axis=0))
     As = A * row[:, None] * col[None, :]
 
     v0 = jnp.cos(jnp.arange(n, dtype=A.dtype) * 1.7 + 0.3)  # fixed, generic start

@@ -266,13 +266,13 @@ def robust_epsilon(key, position, normal, mu, *, p_max: float, cm_box=(0.0, 0.0,
     position, normal = jnp.asarray(position), jnp.asarray(normal)
     nc = position.shape[0]
     length = default_torque_length(position)
+    t1 = jax.vmap(default_tangent)(normal) if tangent is None else tangent
+    t2 = jax.vmap(second_tangent)(normal, t1)
 
     def draw(k):
         k_r, k_a, k_cm, k_mu = jax.random.split(k, 4)
         radius = p_max * jnp.sqrt(jax.random.uniform(k_r, (nc,)))
         angle = 2 * jnp.pi * jax.random.uniform(k_a, (nc,))
-        t1 = jax.vmap(default_tangent)(normal) if tangent is None else tangent
-        t2 = jax.vmap(second_tangent)(normal, t1)
         moved = position + (radius * jnp.cos(angle))[:, None] * t1 + (
             radius * jnp.sin(angle))[:, None] * t2
         cm = (jax.random.uniform(k_cm, (3,)) - 0.5) * jnp.asarray(cm_box, position.dtype)
