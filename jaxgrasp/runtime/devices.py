@@ -61,6 +61,12 @@ def unpad(tree, n: int):
     return jax.tree_util.tree_map(lambda a: a[:n], tree)
 
 
+def take(tree, index):
+    """The lanes `index` (integers along the leading axis) of every leaf."""
+    index = np.asarray(index, int)
+    return jax.tree_util.tree_map(lambda a: a[index], tree)
+
+
 def shard(tree, mesh: Mesh | None):
     """Place every leaf with its leading axis split over `mesh` (rank-0 leaves
     replicated); identity when mesh is None."""

@@ -344,14 +344,25 @@ def classify(height: np.ndarray, tilt_deg: float, lift_m: float) -> str:
     return "A"
 
 
-def _steps(schedule: Schedule) -> tuple[int, int]:
+def first_failure(height: np.ndarray, schedule: Schedule) -> int | None:
+    """The first step of a trial at which the object lags the lift's set point
+    by more than a quarter of the lift height (it slipped, or was never
+    lifted), or None where it never does (an A or a tilted B)."""
+    n, n_lift = trial_steps(schedule)
+    _, lift = set_points(schedule, schedule.timestep * np.arange(n), 0.0, 0.0)
+    late = np.flatnonzero((np.arange(n) >= n_lift)
+                          & (lift - np.asarray(height) > 0.25 * schedule.lift_m))
+    return int(late[0]) if late.size else None
+
+
+def trial_steps(schedule: Schedule) -> tuple[int, int]:
     """(steps in a trial, steps until the lift starts)."""
     s = schedule
     return (int(round((s.close_s + s.settle_s + s.lift_s + s.hold_s) / s.timestep)),
             int(round((s.close_s + s.settle_s) / s.timestep)))
 
 
-def _set_points(schedule: Schedule, t, q_start, q_desired, xp=np):
+def set_points(schedule: Schedule, t, q_start, q_desired, xp=np):
     """The controller's joint set points and lift height at time t: a ramp from the
     open start posture to q_d over close_s, then the lift (module docstring)."""
     s = schedule
@@ -360,7 +371,7 @@ def _set_points(schedule: Schedule, t, q_start, q_desired, xp=np):
     return q_start + a * (q_desired - q_start), lift
 
 
-def _tip_points(scene: Scene, data) -> np.ndarray:
+def tip_points(scene: Scene, data) -> np.ndarray:
     """(fingertips, 3) fingertip centres (fingertip geoms, else the tip bodies)."""
     m = scene.model
     out = []
@@ -385,7 +396,7 @@ def start_postures(scene: Scene, q, q_desired, clearance: float) -> np.ndarray:
         def tips(posture):
             data.qpos[scene.joint_qpos] = posture
             mujoco.mj_kinematics(m, data)
-            return _tip_points(scene, data)
+            return tip_points(scene, data)
 
         step = qi - qdi
         moved = np.linalg.norm(tips(qi + step) - tips(qi), axis=1).min()
@@ -421,7 +432,7 @@ def _outcomes(scene, schedule, heights, axes, forces, engine) -> Outcomes:
     status = ["simulated" if f else "unstable" for f in finite]
     group = [classify(h, t, schedule.lift_m) if f else None
              for h, t, f in zip(heights, tilt, finite)]
-    n, _ = _steps(schedule)
+    n, _ = trial_steps(schedule)
     return Outcomes(time=schedule.timestep * np.arange(1, n + 1), height=heights, tilt_deg=tilt,
                     normal_forces=forces, status=status, group=group, engine=engine)
 
@@ -439,26 +450,52 @@ def simulate(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
     return _simulate_mjx(scene, inputs, schedule, chunk_size, progress)
 
 
+def _start_trial_c(scene: Scene, inputs: TrialInputs, i: int, start):
+    """(model, data) of trial i at time 0: the open start posture, the object
+    displaced, weighed and its CM offset."""
+    m = trial_model(scene, inputs.weight[i], inputs.cm_offset[i])
+    data = mujoco.MjData(m)
+    data.qpos[scene.joint_qpos] = start
+    data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
+    mujoco.mj_forward(m, data)
+    return m, data
+
+
+def _step_c(scene: Scene, schedule: Schedule, m, data, k: int, start, q_desired) -> None:
+    """Step k of a trial: the controller's set points at its time, one mj_step."""
+    ctrl, lift = set_points(schedule, k * schedule.timestep, start, q_desired)
+    data.ctrl[scene.actuators] = ctrl
+    data.ctrl[scene.lift_actuator] = lift
+    mujoco.mj_step(m, data)
+
+
+def replay_c(scene: Scene, inputs: TrialInputs, i: int, schedule: Schedule, moments):
+    """Replay trial i in MuJoCo C (the trial `simulate(..., engine="c")` runs)
+    and yield (model, data) after each of `moments` steps (increasing), e.g.
+    to render them; the data are live and change after the next yield."""
+    start = start_postures(scene, inputs.q[i:i + 1], inputs.q_desired[i:i + 1],
+                           schedule.approach_m)[0]
+    m, data = _start_trial_c(scene, inputs, i, start)
+    k = 0
+    for steps in moments:
+        for k in range(k, steps):
+            _step_c(scene, schedule, m, data, k, start, inputs.q_desired[i])
+        k = steps
+        yield m, data
+
+
 def _simulate_c(scene, inputs, schedule, progress) -> Outcomes:
     body = scene.object_body
-    n, n_lift = _steps(schedule)
+    n, n_lift = trial_steps(schedule)
     heights, axes, forces = [], [], []
     starts = start_postures(scene, inputs.q, inputs.q_desired, schedule.approach_m)
     for i in range(len(inputs)):
-        m = trial_model(scene, inputs.weight[i], inputs.cm_offset[i])
-        data = mujoco.MjData(m)
-        data.qpos[scene.joint_qpos] = starts[i]
-        data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
-        mujoco.mj_forward(m, data)
+        m, data = _start_trial_c(scene, inputs, i, starts[i])
         y0 = data.xpos[body][1]
         height = np.empty(n)
         force = np.full(len(scene.fingertip_bodies), np.nan)
         for k in range(n):
-            ctrl, lift = _set_points(schedule, k * schedule.timestep, starts[i],
-                                     inputs.q_desired[i])
-            data.ctrl[scene.actuators] = ctrl
-            data.ctrl[scene.lift_actuator] = lift
-            mujoco.mj_step(m, data)
+            _step_c(scene, schedule, m, data, k, starts[i], inputs.q_desired[i])
             height[k] = data.xpos[body][1] - y0
             if k + 1 == n_lift:
                 force = _fingertip_forces_c(scene, m, data)
@@ -518,7 +555,7 @@ def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset,
     shapes = jax.eval_shape(mjx.step, mx, data)
     data = jax.tree.map(lambda x, s: x.astype(s.dtype), data, shapes)
     y0 = data.xpos[body, 1]
-    n, n_lift = _steps(schedule)
+    n, n_lift = trial_steps(schedule)
     tips = jnp.asarray(scene.fingertip_body_ids)
     geom_body = jnp.asarray(scene.model.geom_bodyid)
 
@@ -533,7 +570,7 @@ def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset,
 
     def step(carry, k):
         d, forces = carry
-        ctrl, lift = _set_points(schedule, k * schedule.timestep, q_start, q_desired, jnp)
+        ctrl, lift = set_points(schedule, k * schedule.timestep, q_start, q_desired, jnp)
         d = mjx.step(mx, d.replace(ctrl=d.ctrl.at[scene.actuators].set(ctrl)
                                    .at[scene.lift_actuator].set(lift)))
         forces = jnp.where(k + 1 == n_lift, tip_forces(d), forces)
