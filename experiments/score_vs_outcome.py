@@ -35,6 +35,7 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
+from jaxgrasp.core.settings import SettingsError  # noqa: E402
 from jaxgrasp.io import sweep  # noqa: E402
 from jaxgrasp.planning import quality  # noqa: E402
 from jaxgrasp.robot import hand as hand_lib  # noqa: E402
@@ -63,7 +64,13 @@ def read_config(path: Path, size: str) -> dict:
     for key in ("hand", "fingers", "model", "objects", "grasp", "study"):
         if key not in raw:
             raise StudyConfigError(f"{where}: missing field {key!r}")
+    for key, kind in (("objects", dict), ("grasp", dict), ("study", dict), ("hand", str),
+                      ("model", str), ("fingers", list)):
+        if not isinstance(raw[key], kind):
+            raise StudyConfigError(f"{where}: {key}: expected a {kind.__name__}, got {raw[key]!r}")
     sizes = raw.pop("sizes", {})
+    if not isinstance(sizes, dict) or not all(isinstance(v, dict) for v in sizes.values()):
+        raise StudyConfigError(f"{where}: sizes: expected [sizes.NAME] tables of study fields")
     if size != "default":
         if size not in sizes:
             raise StudyConfigError(f"{where}: --size {size!r}: expected default or one of "
@@ -73,7 +80,13 @@ def read_config(path: Path, size: str) -> dict:
             raise StudyConfigError(f"{where}: sizes.{size}.{unknown[0]}: not a study field; "
                                    f"expected one of {sorted(STUDY_FIELDS)}")
         raw["study"] = {**raw["study"], **sizes[size]}
+    if raw["model"] not in ("fpc", "soft"):
+        raise StudyConfigError(f"{where}: model: expected fpc or soft, got {raw['model']!r}")
     study = raw["study"]
+    unknown = sorted(set(study) - set(STUDY_FIELDS))
+    if unknown:
+        raise StudyConfigError(f"{where}: study.{unknown[0]}: not a study field; expected one of "
+                               f"{sorted(STUDY_FIELDS)}")
     for name, kind in STUDY_FIELDS.items():
         if name not in study:
             raise StudyConfigError(f"{where}: study.{name}: missing")
@@ -91,14 +104,27 @@ def read_config(path: Path, size: str) -> dict:
     if bad:
         raise StudyConfigError(f"{where}: study.metrics: {bad[0]!r} is not one of {quality.METRICS}")
     g = study["generic_normal_N"]
-    if isinstance(g, str) and g != "median" or not isinstance(g, str) and not g > 0:
+    if isinstance(g, str) and g != "median" or not isinstance(g, str) and not 0 < g < float("inf"):
         raise StudyConfigError(f"{where}: study.generic_normal_N: expected 'median' or a "
                                f"positive force [N], got {g!r}")
-    unknown = sorted(set(raw["grasp"]) - set(GRASP_FIELDS))
+    grasp = raw["grasp"]
+    unknown = sorted(set(grasp) - set(GRASP_FIELDS))
     if unknown:
         raise StudyConfigError(f"{where}: grasp.{unknown[0]}: expected one of {GRASP_FIELDS}")
-    if not raw["objects"]:
-        raise StudyConfigError(f"{where}: objects: expected at least one object")
+    if "load" not in grasp:
+        raise StudyConfigError(f"{where}: grasp.load: missing (the object's weight [N])")
+    for name, value in grasp.items():
+        values = value if name == "cm_deviation" else [value]
+        if (name == "cm_deviation" and (not isinstance(value, list) or len(value) != 3)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in values):
+            raise StudyConfigError(f"{where}: grasp.{name}: expected "
+                                   + ("three numbers >= 0 [m]" if name == "cm_deviation"
+                                      else "a number >= 0") + f", got {value!r}")
+    if not grasp["load"] > 0:
+        raise StudyConfigError(f"{where}: grasp.load: expected a positive weight [N]")
+    if not raw["objects"] or not all(isinstance(v, str) for v in raw["objects"].values()):
+        raise StudyConfigError(f"{where}: objects: expected name = \"object spec\" lines, at "
+                               "least one")
     raw["size"] = size
     return raw
 
@@ -129,8 +155,10 @@ def candidate_stage(config, hand, fingers, objs, settings, out: Path, quiet: boo
             per_stratum=study["per_stratum"], seed=study["seed"], metrics=study["metrics"])}
                 for name in names]
 
-    run = sweep.run({k: v for k, v in config.items() if k != "size"} | {"stage": "candidates"},
-                    list(objs), work, out / "candidates", 1, quiet=quiet, label="objects")
+    decides = {key: config[key] for key in ("hand", "fingers", "model", "objects", "grasp")}
+    decides |= {key: study[key] for key in ("pool", "per_stratum", "seed", "metrics")}
+    run = sweep.run(decides | {"stage": "candidates"}, list(objs), work, out / "candidates", 1,
+                    quiet=quiet, label="objects")
     return run.rows
 
 
@@ -160,8 +188,9 @@ def trial_stage(config, hand, fingers, objs, settings, rows, total_normal, out: 
 
     items = outcome.trial_items(rows, outcome.POLICIES, total_normal)
     digest = sweep.config_hash({"rows": rows})
-    run = sweep.run({"study": study, "grasp": config["grasp"], "candidates_sha256": digest,
-                     "generic_normal_N": total_normal, "stage": "trials"},
+    decides = {key: study[key] for key in ("trials", "seed", "engine")}
+    run = sweep.run(decides | {"grasp": config["grasp"], "candidates_sha256": digest,
+                               "generic_normal_N": total_normal, "stage": "trials"},
                     items, work, out / "trials", study["chunk_size"], quiet=quiet,
                     label="candidate-policies")
     return run.rows, items, scene, schedule, perturbation, work
@@ -240,16 +269,32 @@ def disagreement_pictures(config, rows, trial_rows, cases, objs, scene, schedule
                                       perturbation)
         result = simulate.simulate(scene(case["object"]), inputs.take(np.array([index])),
                                    schedule, engine="c")
+        if trial["engine"] == "c" and result.group[0] != trial["groups"][index]:
+            raise RuntimeError(f"{case['object']} candidate {case['candidate']} trial {index}: "
+                               f"re-simulated group {result.group[0]}, recorded "
+                               f"{trial['groups'][index]}: the trial does not repeat")
         surface = np.asarray(objects.sample_surface(objs[case["object"]],
                                                     jax.random.PRNGKey(0), 1500)[0])
         name = f"disagreement_{k + 1}.png"
         how = pictures.trial_figure(
             out / name, scene(case["object"]), inputs, index, schedule, result.height[0], surface,
+            result.group[0],
             f"{case['object']} candidate {case['candidate']} ({case['stratum']}): trial {index}, "
             f"group {result.group[0]}, success {case['success_rate']:.0%} ({case['policy']})")
         case.update(picture=name, trial=index, drawn_by=how)
         drawn.append(name)
     return drawn
+
+
+def _finite(value):
+    """value with every non-finite float (a -inf score bound) as None: strict JSON."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _interval(report, key):
@@ -263,10 +308,16 @@ def format_tables(summary: dict, names) -> str:
         entry = summary["analysis"][policy]
         lines.append(f"\npolicy {policy}: success rate {entry['success_rate']:.3f} "
                      f"(by stratum: {entry['success_rate_by_stratum']})")
-        lines.append(f"{'score':22s} {'AUROC [95% CI]':28s} {'Spearman [95% CI]':28s}")
+        lines.append(f"{'score':22s} {'AUROC [95% CI]':28s} {'pool-weighted AUROC':28s} "
+                     f"{'Spearman [95% CI]':28s} AUROC of rho_29 minus this [paired 95% CI]")
         for name in names:
             r = entry["scores"][name]
-            lines.append(f"{name:22s} {_interval(r, 'auroc'):28s} {_interval(r, 'spearman'):28s}")
+            d = r.get("auroc_of_rho_29_minus_this")
+            gap = "" if d is None else (f"{d['difference']:+.3f} [{d['interval'][0]:+.3f}, "
+                                        f"{d['interval'][1]:+.3f}]")
+            lines.append(f"{name:22s} {_interval(r, 'auroc'):28s} "
+                         f"{_interval(r, 'auroc_pool_weighted'):28s} "
+                         f"{_interval(r, 'spearman'):28s} {gap}")
     return "\n".join(lines)
 
 
@@ -301,12 +352,13 @@ def main(argv=None) -> int:
         total_normal = outcome.generic_normal(rows, config["study"]["generic_normal_N"])
         trial_rows, items, scene, schedule, perturbation, work = trial_stage(
             config, hand, fingers, objs, settings, rows, total_normal, out, args.quiet)
-    except (StudyConfigError, sweep.SweepError, ValueError) as e:
+    except (StudyConfigError, sweep.SweepError, SettingsError, hand_lib.HandError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     names = (*outcome.LP_SCORES, *config["study"]["metrics"])
     analysis = outcome.analyse(rows, trial_rows, names, resamples=config["study"]["bootstrap"],
-                               seed=config["study"]["seed"])
+                               seed=config["study"]["seed"],
+                               pool={e["object"]: e["pool"] for e in per_object})
     cases = outcome.disagreements(rows, trial_rows, "rho_29", "epsilon_l1"
                                   if "epsilon_l1" in names else names[-1], "planned",
                                   top=max(10, config["study"]["pictures"]))
@@ -319,7 +371,8 @@ def main(argv=None) -> int:
                                                 schedule, perturbation, total_normal, out)
     summary["mjx_check"] = mjx_check(config, items, trial_rows, work, out)
     summary["seconds_this_run"] = time.perf_counter() - start
-    sweep.atomic_write(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    sweep.atomic_write(out / "summary.json", json.dumps(_finite(summary), indent=1,
+                                                        allow_nan=False) + "\n")
     calibration_plot(summary, names, out / "calibration.png")
     print(f"{len(rows)} candidates ({summary['pool']}), {config['study']['trials']} trials each "
           f"per policy; generic squeeze {total_normal:.3f} N total normal force")

@@ -33,12 +33,13 @@ def test_strata_and_selection():
     status_29 = np.array([G, O, F, F, U, G, O, F])
     status_6 = np.array([G, G, G, F, U, O, F, O])
     strata = outcome.stratum_of(status_29, status_6)
+    # (6) must have a solution in every stratum (index 6: over the limits by (29), none by (6)).
     assert strata.tolist() == ["graspable", "over_torque", "friction_29_only", "", "",
-                               "graspable", "over_torque", "friction_29_only"]
+                               "graspable", "", "friction_29_only"]
     chosen = outcome.select(strata, 1, seed=3)
     assert sorted(strata[chosen].tolist()) == sorted(outcome.STRATA)
     assert np.all(np.diff(chosen) > 0)
-    assert outcome.select(strata, 5, seed=0).tolist() == [0, 1, 2, 5, 6, 7]
+    assert outcome.select(strata, 5, seed=0).tolist() == [0, 1, 2, 5, 7]
 
 
 def _row(offset_29=None):
@@ -112,6 +113,32 @@ def test_analysis_on_synthetic_outcomes_has_the_known_answers():
         assert result[policy]["success_rate"] == pytest.approx(success.mean())
 
 
+def test_pool_weights_undo_the_strata_shares():
+    """Weighting each candidate by its stratum's pool count over its sampled
+    count gives the AUROC of the pool: here equal to the AUROC of the pool's
+    candidates repeated by those counts."""
+    rows, trial_rows, success = _synthetic(n=60, trials=4, seed=3)
+    pool = {"a": {"strata": {"graspable": 40, "over_torque": 10, "friction_29_only": 200}},
+            "b": {"strata": {"graspable": 5, "over_torque": 50, "friction_29_only": 100}}}
+    weights = outcome.pool_weights(rows, pool)
+    for obj in "ab":
+        for stratum, count in pool[obj]["strata"].items():
+            mine = [k for k, r in enumerate(rows) if (r["object"], r["stratum"]) == (obj, stratum)]
+            assert weights[mine].sum() == pytest.approx(count)
+    result = outcome.analyse(rows, trial_rows, ("good",), resamples=20, pool=pool)
+    got = result["planned"]["scores"]["good"]["auroc_pool_weighted"]
+    # The same by repetition: integer weights x 10 (10 / 10 per stratum share).
+    copies = np.rint(weights * 10).astype(int)
+    assert np.allclose(copies, weights * 10)
+    score = np.repeat([r["good"] for r in rows], copies)
+    trials = np.repeat(success, copies, axis=0)
+    assert got == pytest.approx(outcome.trial_auroc(score, trials), abs=1e-12)
+    by_stratum = result["planned"]["scores"]["good"]["auroc_by_stratum"]
+    mask = np.array([r["stratum"] == "graspable" for r in rows])
+    assert by_stratum["graspable"] == pytest.approx(
+        outcome.trial_auroc(np.array([r["good"] for r in rows])[mask], success[mask]))
+
+
 def test_disagreements_are_the_largest_rank_gaps():
     rows = [{"object": "a", "candidate": i, "stratum": "graspable", "x": float(i),
              "y": float(i if i != 0 else 9)} for i in range(10)]
@@ -152,13 +179,13 @@ def test_replay_is_the_simulated_trial(table2_trial):
     outcomes = simulate.simulate(scene, inputs, schedule, engine="c")
     n, n_lift = simulate.trial_steps(schedule)
     for i in range(len(inputs)):
-        first = None
-        for steps, (m, data) in zip((n_lift, n), simulate.replay_c(scene, inputs, i, schedule,
-                                                                   (n_lift, n))):
+        moments = (0, n_lift, n)
+        replay = simulate.replay_c(scene, inputs, i, schedule, moments)
+        _, data = next(replay)
+        y0 = data.xpos[scene.object_body][1]  # before any step: the trial's start height
+        for steps, (m, data) in zip(moments[1:], replay):
             y = data.xpos[scene.object_body][1]
-            if first is None:
-                first = y - outcomes.height[i, n_lift - 1]  # the start height y0
-            assert y - first == pytest.approx(outcomes.height[i, steps - 1], abs=1e-12)
+            assert y - y0 == pytest.approx(outcomes.height[i, steps - 1], abs=1e-12)
             assert data.time == pytest.approx(steps * schedule.timestep)
 
 
@@ -220,4 +247,29 @@ def test_study_config_errors_name_the_field(tmp_path, capsys):
     bad.write_text(text.replace("per_stratum = 50 ", "per_stratum = 0 ", 1))
     assert study.main(["--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "study.per_stratum" in capsys.readouterr().err
+    for edit, field in ((("load = 1.0 ", "# "), "grasp.load"), (('model = "fpc"', 'model = "x"'), "model"),
+                        (("bootstrap = 1000", "bootstrap = 1000\nbootstraps = 5"), "study.bootstraps"),
+                        (('generic_normal_N = "median"', "generic_normal_N = inf"),
+                         "study.generic_normal_N"),
+                        (("cm_deviation = [0.001, 0.0, 0.001]", "cm_deviation = 0.001"),
+                         "grasp.cm_deviation")):
+        bad.write_text(text.replace(*edit, 1))
+        assert study.main(["--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+        assert field in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_paired_auroc_difference_covers_the_known_gap():
+    """Two scores of one latent quality, one with added noise: the paired
+    difference is positive, its interval excludes 0 and is narrower than the
+    unpaired intervals' overlap would suggest; a score against itself is 0."""
+    rows, trial_rows, success = _synthetic(seed=2)
+    rng = np.random.default_rng(5)
+    good = np.array([r["good"] for r in rows])
+    noisy = good + rng.normal(0, 1.0, good.size)
+    gap = outcome.auroc_difference(good, noisy, success, resamples=200, seed=0)
+    want = outcome.trial_auroc(good, success) - outcome.trial_auroc(noisy, success)
+    assert gap["difference"] == pytest.approx(want, abs=1e-15) and want > 0.03
+    assert 0 < gap["interval"][0] < want < gap["interval"][1]
+    same = outcome.auroc_difference(good, good, success, resamples=50, seed=0)
+    assert same["difference"] == 0 and same["interval"] == (0.0, 0.0)

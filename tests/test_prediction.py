@@ -48,3 +48,27 @@ def test_spearman_calibration_and_report():
     trials = rng.random((500, 10)) < rate[:, None]
     per_trial = prediction.report(score, trials.mean(axis=1), trials, resamples=50)
     assert 0.5 < per_trial["auroc"] < out["auroc"]  # trials are noisier than rates
+
+
+def test_weighted_auroc_equals_repeated_items():
+    """Integer weights count each item that many times (ties included)."""
+    rng = np.random.default_rng(4)
+    score = rng.integers(0, 6, 80).astype(float)
+    success = rng.random(80) < 0.4
+    weights = rng.integers(0, 4, 80)
+    want = prediction.auroc(np.repeat(score, weights), np.repeat(success, weights))
+    assert prediction.auroc(score, success, weights) == pytest.approx(want, abs=1e-14)
+    assert prediction.auroc(score, success, np.ones(80)) == pytest.approx(
+        prediction.auroc(score, success), abs=1e-14)
+    assert np.isnan(prediction.auroc(score, success, np.where(success, 0.0, 1.0)))
+
+
+def test_calibration_keeps_ties_in_one_bin():
+    score = np.r_[np.zeros(35), np.arange(1.0, 66.0)]  # 35 tied worst scores
+    rate = np.r_[np.full(35, 0.5), np.linspace(0, 1, 65)]
+    bins = prediction.calibration(score, rate)
+    assert bins[0]["count"] == 35 and bins[0]["score_low"] == bins[0]["score_high"] == 0
+    assert bins[0]["success_rate"] == pytest.approx(0.5)
+    assert sum(b["count"] for b in bins) == 100
+    assert all(a["score_high"] < b["score_low"] for a, b in zip(bins, bins[1:]))
+    assert [b["count"] for b in bins[1:]] == [5] + [10] * 6  # cuts at 10, 20, ... after the ties

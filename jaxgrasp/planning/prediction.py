@@ -14,18 +14,31 @@ import numpy as np
 import scipy.stats
 
 
-def auroc(score, success) -> float:
+def auroc(score, success, weights=None) -> float:
     """The area under the ROC curve of `score` for the binary `success`: the
     probability that a random success scores above a random failure (ties
-    count one half; the Mann-Whitney U statistic over both counts). NaN when
-    one class is empty."""
+    count one half; the Mann-Whitney U statistic over both counts). With
+    `weights` (one per item, >= 0), each item counts as that many: the
+    pairs are weighted by the product of their weights. NaN when one class is
+    empty (or weighs nothing)."""
     score, success = np.asarray(score, float), np.asarray(success, bool)
-    positives, negatives = score[success], score[~success]
-    if positives.size == 0 or negatives.size == 0:
+    if weights is None:
+        positives, negatives = score[success], score[~success]
+        if positives.size == 0 or negatives.size == 0:
+            return float("nan")
+        ranks = scipy.stats.rankdata(np.concatenate([positives, negatives]))  # ties: mean ranks
+        u = ranks[:positives.size].sum() - positives.size * (positives.size + 1) / 2
+        return float(u / (positives.size * negatives.size))
+    weights = np.asarray(weights, float)
+    w_pos, w_neg = weights * success, weights * ~success
+    if not (w_pos.sum() > 0 and w_neg.sum() > 0):
         return float("nan")
-    ranks = scipy.stats.rankdata(np.concatenate([positives, negatives]))  # ties: mean ranks
-    u = ranks[:positives.size].sum() - positives.size * (positives.size + 1) / 2
-    return float(u / (positives.size * negatives.size))
+    # Per distinct score: the negative weight strictly below it and tied with it.
+    values, where = np.unique(score, return_inverse=True)
+    neg_at = np.bincount(where, w_neg, values.size)
+    below = np.cumsum(neg_at) - neg_at
+    u = np.sum(w_pos * (below[where] + 0.5 * neg_at[where]))
+    return float(u / (w_pos.sum() * w_neg.sum()))
 
 
 def spearman(score, rate) -> float:
@@ -58,12 +71,17 @@ def bootstrap_interval(statistic, *columns, resamples: int = 1000, level: float 
 def calibration(score, rate, bins: int = 10) -> list[dict]:
     """Success rate by score quantile bin (deciles by default): each bin's
     score range, candidate count and mean success rate, lowest scores first.
-    Bins have equal counts, so tied scores may fall in two bins (in input
-    order)."""
+    Bins hold about equal counts, but tied scores always share one bin (a
+    run of ties longer than a bin makes that bin larger and the bins fewer)."""
     score, rate = np.asarray(score, float), np.asarray(rate, float)
     order = np.argsort(score, kind="stable")
+    ranked = score[order]
+    # Cut after positions k n / bins, each moved to the end of its run of ties.
+    cuts = sorted({int(np.searchsorted(ranked, ranked[min(round(k * score.size / bins),
+                                                           score.size) - 1], side="right"))
+                   for k in range(1, bins + 1)} - {0})
     out = []
-    for part in np.array_split(order, bins):
+    for part in np.split(order, cuts):
         if part.size:
             out.append({"score_low": float(score[part].min()),
                         "score_high": float(score[part].max()),

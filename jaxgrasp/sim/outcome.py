@@ -28,6 +28,8 @@ that (29) calls friction-infeasible while (6) has a solution.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from jaxgrasp.core.types import Formulation, Status
@@ -45,11 +47,12 @@ _SOLVED = (int(Status.GRASPABLE), int(Status.CANNOT_GRASP))
 
 
 def stratum_of(status_29, status_6) -> np.ndarray:
-    """Each candidate's stratum (`STRATA`), "" where it belongs to none (IK
-    failed, or neither LP has a solution)."""
+    """Each candidate's stratum (`STRATA`), "" where it belongs to none: IK
+    failed, or (6) has no solution (no generic squeeze exists for it)."""
     status_29, status_6 = np.asarray(status_29), np.asarray(status_6)
-    solved_6 = np.isin(status_6, _SOLVED)
-    return np.select([status_29 == Status.GRASPABLE, status_29 == Status.CANNOT_GRASP,
+    solved_6 = np.isin(status_6, _SOLVED)  # the generic squeeze needs (6)'s forces
+    return np.select([(status_29 == Status.GRASPABLE) & solved_6,
+                      (status_29 == Status.CANNOT_GRASP) & solved_6,
                       (status_29 == Status.FRICTION_INFEASIBLE) & solved_6],
                      list(STRATA), default="")
 
@@ -134,13 +137,13 @@ def planned_total_normal(row: dict) -> float:
 def generic_normal(rows: list[dict], value) -> float:
     """The generic squeeze's total normal force [N]: `value`, or with "median"
     the median of the planned policy's totals over `rows`."""
-    if value == "median":
+    if isinstance(value, str) and value == "median":
         totals = [planned_total_normal(r) for r in rows]
         if not totals:
             raise ValueError("generic_normal_N: 'median' needs at least one candidate")
         return float(np.median(totals))
     value = float(value)
-    if not value > 0:
+    if not (np.isfinite(value) and value > 0):
         raise ValueError(f"generic_normal_N: expected 'median' or a positive force [N], got {value}")
     return value
 
@@ -153,7 +156,12 @@ def policy_inputs(row: dict, policy: str, total_normal: float) -> tuple[np.ndarr
             return q + np.asarray(row["offset_29"]), "(29)"
         return q + np.asarray(row["offset_6"]), "(6)"
     if policy == "generic":
-        scale = total_normal / float(np.sum(row["normal_6_N"]))
+        total_6 = float(np.sum(row["normal_6_N"]))
+        if not total_6 > 0:
+            raise ValueError(f"normal_6_N: candidate {row['candidate']} of {row['object']}: (6) "
+                             f"plans a total normal force of {total_6} N; the generic squeeze "
+                             "scales it, so it must be positive")
+        scale = total_normal / total_6
         return q + scale * np.asarray(row["offset_6"]), "(6) scaled"
     raise ValueError(f"policy: expected one of {POLICIES}, got {policy!r}")
 
@@ -213,13 +221,50 @@ def outcome_table(rows: list[dict], trial_rows: list[dict], policy: str):
     return success.mean(axis=1), success
 
 
+def trial_auroc(score, success, weights=None) -> float:
+    """AUROC of predicting each trial's success (success (n, trials)) from its
+    candidate's score (n,); weights (n,): each candidate's weight."""
+    success = np.asarray(success, bool)
+    repeat = functools.partial(np.repeat, repeats=success.shape[1])
+    return prediction.auroc(repeat(np.asarray(score, float)), success.reshape(-1),
+                            None if weights is None else repeat(np.asarray(weights, float)))
+
+
+def pool_weights(rows: list[dict], pool: dict) -> np.ndarray:
+    """(n,) each candidate's weight in its object's sampled pool: the pool's
+    count of its stratum over the study's count (`candidate_rows` "pool"),
+    so that weighted statistics describe the pool rather than the strata's
+    equal shares."""
+    drawn = {}
+    for r in rows:
+        drawn[(r["object"], r["stratum"])] = drawn.get((r["object"], r["stratum"]), 0) + 1
+    return np.array([pool[r["object"]]["strata"][r["stratum"]] / drawn[(r["object"], r["stratum"])]
+                     for r in rows], float)
+
+
+def auroc_difference(first, second, success, *, resamples: int, seed: int) -> dict:
+    """AUROC(first) - AUROC(second) on the same trials, with the paired
+    bootstrap interval (both scores resampled by the same candidates)."""
+    def diff(a, b, s):
+        return trial_auroc(a, s) - trial_auroc(b, s)
+
+    return {"difference": diff(first, second, success),
+            "interval": prediction.bootstrap_interval(diff, first, second, success,
+                                                      resamples=resamples, seed=seed)}
+
+
 def analyse(rows: list[dict], trial_rows: list[dict], names, policies=POLICIES, *,
-            resamples: int = 1000, seed: int = 0) -> dict:
+            resamples: int = 1000, seed: int = 0, reference: str = "rho_29",
+            pool: dict | None = None) -> dict:
     """Per policy and score: AUROC of predicting a trial's success (bootstrap
     over candidates), Spearman's correlation with the success rate, each with
-    its 95 % interval, the calibration by deciles; the same AUROC per object;
-    and each policy's success rate per stratum."""
+    its 95 % interval, the calibration by deciles; the same AUROC per object
+    and per stratum; the AUROC of `reference` minus each other score's, with
+    the paired interval; with `pool` (per object, `candidate_rows`' "pool"),
+    the AUROC weighted to the sampled pool (`pool_weights`) with its
+    interval; and each policy's success rate per stratum."""
     scores = score_columns(rows, names)
+    weights = None if pool is None else pool_weights(rows, pool)
     objects = sorted({r["object"] for r in rows})
     out = {}
     for policy in policies:
@@ -234,8 +279,19 @@ def analyse(rows: list[dict], trial_rows: list[dict], names, policies=POLICIES, 
             report["auroc_by_object"] = {}
             for obj in objects:
                 mask = np.array([r["object"] == obj for r in rows])
-                report["auroc_by_object"][obj] = prediction.auroc(
-                    np.repeat(scores[name][mask], success.shape[1]), success[mask].reshape(-1))
+                report["auroc_by_object"][obj] = trial_auroc(scores[name][mask], success[mask])
+            report["auroc_by_stratum"] = {}
+            for stratum in STRATA:
+                mask = np.array([r["stratum"] == stratum for r in rows])
+                report["auroc_by_stratum"][stratum] = (
+                    trial_auroc(scores[name][mask], success[mask]) if mask.any() else None)
+            if weights is not None:
+                report["auroc_pool_weighted"] = trial_auroc(scores[name], success, weights)
+                report["auroc_pool_weighted_interval"] = prediction.bootstrap_interval(
+                    trial_auroc, scores[name], success, weights, resamples=resamples, seed=seed)
+            if reference in scores and name != reference:
+                report[f"auroc_of_{reference}_minus_this"] = auroc_difference(
+                    scores[reference], scores[name], success, resamples=resamples, seed=seed)
             entry["scores"][name] = report
         out[policy] = entry
     return out

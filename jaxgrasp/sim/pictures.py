@@ -79,18 +79,18 @@ def _draw(ax, scene: simulate.Scene, data, surface_points) -> None:
 
 def trial_figure(path, scene: simulate.Scene, inputs: simulate.TrialInputs, i: int,
                  schedule: simulate.Schedule, height: np.ndarray, surface_points,
-                 title: str) -> str:
-    """Write a figure of trial i: the grasp at the end of the settle phase, the
-    first failing moment (`simulate.first_failure`; the last step where the
-    trial never fails) and the height trace. Returns "mujoco" or "matplotlib",
-    whichever drew the scene."""
+                 group: str, title: str) -> str:
+    """Write a figure of trial i (outcome `group`): the grasp at the end of the
+    settle phase, the first failing moment (`simulate.first_failure`; the end
+    of the trial where it succeeded, group A) and the height trace. Returns
+    "mujoco" or "matplotlib", whichever drew the scene."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n, n_lift = simulate.trial_steps(schedule)
-    failure = simulate.first_failure(height, schedule)
+    failure = None if group == "A" else simulate.first_failure(height, schedule)
     # height[k] is the height after step k, so the failing moment is after failure + 1 steps.
     moments = [n_lift, max(failure + 1 if failure is not None else n, n_lift)]
     labels = ["grasp (lift starts)", "first failing moment" if failure is not None
