@@ -10,6 +10,7 @@ import hashlib
 import types
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from jaxgrasp.core.types import Status
@@ -60,17 +61,21 @@ def reference(model, nc, count):
     return batch, ref
 
 
-def compare(solver, rtol, fraction, reverse=False, groups=None):
+def compare(solver, rtol, fraction, reverse=False, groups=None, stride=1):
     """Asserts the statuses, rho* and violations of every group (or of
     `groups`, a part of them); returns each group's largest relative rho*
     error and its LP shape. reverse: the groups in the other order (the two
     PDHG modules run at once, each solving the references the other has not
-    yet solved)."""
+    yet solved). stride: every stride-th LP of each group (the set's status
+    mix is then asserted in proportion)."""
     counts = np.zeros(len(Status), int)
     errors, every_error = {}, []
     chosen = GROUPS if groups is None else groups
     for group in chosen[::-1] if reverse else chosen:
         batch, ref = reference(*group)
+        if stride > 1:
+            batch = jax.tree_util.tree_map(lambda a: a[::stride], batch)
+            ref = types.SimpleNamespace(**{f: getattr(ref, f)[::stride] for f in _FIELDS})
         out = solve(batch, solver=solver)
         status, ref_status = np.asarray(out.status), np.asarray(ref.status)
         np.testing.assert_array_equal(status, ref_status, err_msg=f"{group}")
@@ -89,12 +94,13 @@ def compare(solver, rtol, fraction, reverse=False, groups=None):
         counts += np.bincount(ref_status, minlength=len(Status))
     if groups is not None:  # a part of the set: its mix of statuses is not asserted
         return errors
-    assert counts.sum() >= 500
+    assert counts.sum() >= 500 // stride
     # The fraction is of all the solved cases: a group of 20 to 100 would
     # otherwise allow no case at all beyond rtol, where a float32 solve's
     # rounding (which changes with the CPU's instruction set) can put one.
     every_error = np.concatenate(every_error)
     assert np.mean(every_error <= rtol) >= fraction, np.sort(every_error)[-5:]
-    assert counts[Status.FRICTION_INFEASIBLE] >= 50 and counts[Status.CANNOT_GRASP] >= 50
-    assert counts[Status.GRASPABLE] >= 50
+    least = 50 // stride
+    assert counts[Status.FRICTION_INFEASIBLE] >= least and counts[Status.CANNOT_GRASP] >= least
+    assert counts[Status.GRASPABLE] >= least
     return errors

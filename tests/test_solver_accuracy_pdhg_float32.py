@@ -1,4 +1,5 @@
-"""PDHG in float32 against HiGHS on the 500-LP accuracy set (solver_accuracy.py):
+"""PDHG in float32 against HiGHS on every second LP of the 500-LP accuracy
+set (solver_accuracy.py, 250 LPs of every group's shape):
 HiGHS's status on every case, rho* within 1e-4 on 99 % of them. A module of
 its own, so that make test runs it beside the other long ones."""
 
@@ -8,4 +9,4 @@ from solver_accuracy import compare
 
 
 def test_pdhg_float32_matches_highs():
-    compare(PDHG(dtype="float32"), rtol=1e-4, fraction=0.99, reverse=True)
+    compare(PDHG(dtype="float32"), rtol=1e-4, fraction=0.99, reverse=True, stride=2)

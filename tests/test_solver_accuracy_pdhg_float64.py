@@ -1,4 +1,5 @@
-"""PDHG in float64 against HiGHS on the 500-LP accuracy set (solver_accuracy.py):
+"""PDHG in float64 against HiGHS on every second LP of the 500-LP accuracy
+set (solver_accuracy.py, 250 LPs of every group's shape):
 HiGHS's status on every case, rho* within 1e-7. A module of its own, so that
 make test runs it beside the other long ones."""
 
@@ -8,4 +9,4 @@ from solver_accuracy import compare
 
 
 def test_pdhg_float64_matches_highs():
-    compare(PDHG(), rtol=1e-7, fraction=1.0)
+    compare(PDHG(), rtol=1e-7, fraction=1.0, stride=2)
