@@ -61,21 +61,21 @@ def reference(model, nc, count):
     return batch, ref
 
 
-def compare(solver, rtol, fraction, reverse=False, groups=None, stride=1):
+def compare(solver, rtol, fraction, reverse=False, groups=None, stride=1, offset=0):
     """Asserts the statuses, rho* and violations of every group (or of
     `groups`, a part of them); returns each group's largest relative rho*
     error and its LP shape. reverse: the groups in the other order (the two
     PDHG modules run at once, each solving the references the other has not
     yet solved). stride: every stride-th LP of each group (the set's status
-    mix is then asserted in proportion)."""
+    mix is then asserted in proportion), starting at the offset-th."""
     counts = np.zeros(len(Status), int)
     errors, every_error = {}, []
     chosen = GROUPS if groups is None else groups
     for group in chosen[::-1] if reverse else chosen:
         batch, ref = reference(*group)
         if stride > 1:
-            batch = jax.tree_util.tree_map(lambda a: a[::stride], batch)
-            ref = types.SimpleNamespace(**{f: getattr(ref, f)[::stride] for f in _FIELDS})
+            batch = jax.tree_util.tree_map(lambda a: a[offset::stride], batch)
+            ref = types.SimpleNamespace(**{f: getattr(ref, f)[offset::stride] for f in _FIELDS})
         out = solve(batch, solver=solver)
         status, ref_status = np.asarray(out.status), np.asarray(ref.status)
         np.testing.assert_array_equal(status, ref_status, err_msg=f"{group}")
@@ -94,7 +94,7 @@ def compare(solver, rtol, fraction, reverse=False, groups=None, stride=1):
         counts += np.bincount(ref_status, minlength=len(Status))
     if groups is not None:  # a part of the set: its mix of statuses is not asserted
         return errors
-    assert counts.sum() >= 500 // stride
+    assert counts.sum() >= 500 // stride - len(chosen)
     # The fraction is of all the solved cases: a group of 20 to 100 would
     # otherwise allow no case at all beyond rtol, where a float32 solve's
     # rounding (which changes with the CPU's instruction set) can put one.
