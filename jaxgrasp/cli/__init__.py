@@ -3,6 +3,7 @@
   jaxgrasp solve CASE.json [--json] [--solver highs|ipm|pdhg|auto]
   jaxgrasp solve CASES.jsonl --json        one JSON object per input line, in order
   jaxgrasp table2 [--json]                 the paper's Table II beside ours (stand-in hand)
+  jaxgrasp hands [HAND ...] [--json]        the registered hands and what each provides
   jaxgrasp case --hand H --object O (--q Q | --keyframe K) [--fingers F,..] > case.json
                                            the grasp case of a hand posture on an object
   jaxgrasp candidates --hand H --object O --n N [--fingers F,..] --out DIR
@@ -42,7 +43,7 @@ import sys
 
 from jaxgrasp.cli.cases import cmd_capacity, cmd_solve
 from jaxgrasp.cli.common import _enable_x64, _grasp_options, _posture_options
-from jaxgrasp.cli.hands import cmd_case, cmd_simulate, cmd_table2
+from jaxgrasp.cli.hands import cmd_case, cmd_hands, cmd_simulate, cmd_table2
 from jaxgrasp.cli.sweeps import (_run_options, _sampling_options, _simulate_options,
                                  cmd_candidates, cmd_fig6, cmd_rank, cmd_search, default_out)
 
@@ -66,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("table2", help="reproduce the paper's Table II (on a stand-in hand)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_table2)
+    p = sub.add_parser("hands", help="the registered hands (or given hand files) and what "
+                       "each provides")
+    p.add_argument("hand", nargs="*", help="registry names, MJCF / URDF files or hand "
+                   "descriptions (.toml / .yaml; default: every registered hand)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_hands)
     p = sub.add_parser("case", help="write the grasp case of a hand posture on an object")
     _grasp_options(p)
     _posture_options(p)

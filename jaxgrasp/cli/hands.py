@@ -87,3 +87,52 @@ def cmd_simulate(args) -> int:
     print(fig7.format_table(record))
     print(f"{record['seconds']:.1f} s; wrote {out / 'fig7.json'}, {out / 'fig7.png'}")
     return 0
+
+
+def hand_summary(name) -> dict:
+    """What a registered hand (or a hand file) provides, for `jaxgrasp hands`."""
+    import numpy as np
+
+    from jaxgrasp.robot import hand as hand_lib
+
+    hand = hand_lib.load_hand(name)
+    config = hand_lib._config_from(name)
+    try:
+        hand_lib.mjcf_text(name)
+        scenes = True
+    except hand_lib.HandError:
+        scenes = False
+    return {"name": hand.name, "model": str(config.model),
+            "fingertips": "mapping" if config.fingertips else "markers in the model",
+            "fingers": {f: round(float(r), 6) for f, r in zip(hand.finger_names,
+                                                               np.asarray(hand.tip_radius))},
+            "joints": hand.num_joints,
+            "tau_max_N_m": [round(float(t), 6) for t in np.asarray(hand.tau_max)],
+            "stiffness": bool(np.any(np.asarray(hand.stiffness) > 0)),
+            "keyframes": [hand.mj.key(k).name for k in range(hand.mj.nkey)],
+            "simulation_scenes": scenes}
+
+
+def cmd_hands(args) -> int:
+    from jaxgrasp.robot import hand as hand_lib
+
+    names = args.hand or list(hand_lib.REGISTRY)
+    rows, failed = [], False
+    for name in names:
+        try:
+            rows.append(hand_summary(name))
+        except hand_lib.HandError as e:
+            print(f"error: {name}: {e}", file=sys.stderr)
+            failed = True
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            fingers = ", ".join(f"{f} ({1e3 * radius:.1f} mm)" for f, radius in r["fingers"].items())
+            print(f"{r['name']}: {r['joints']} joints; fingertips ({r['fingertips']}): {fingers}")
+            print(f"  model: {r['model']}")
+            print(f"  tau_max [N m]: {min(r['tau_max_N_m']):.3g}-{max(r['tau_max_N_m']):.3g}; "
+                  f"joint stiffness: {'yes' if r['stiffness'] else 'none'}; keyframes: "
+                  f"{', '.join(r['keyframes']) or 'none'}; simulation scenes: "
+                  f"{'yes' if r['simulation_scenes'] else 'no'}")
+    return 2 if failed else 0

@@ -5,20 +5,25 @@ so kinematics, Jacobians and dJ/dq are JAX functions of the posture q (and of
 the model's arrays, which the stand-in calibration differentiates). Kernels are
 written for one posture; batch them with `jax.vmap`.
 
-Fingertip convention (documented in docs/hands-and-objects.md):
-  * a geom or site whose name starts with ``fingertip`` marks a fingertip; the
-    rest of its name (after ``fingertip``, stripped of ``_``) names the finger;
-  * the geom/site must be a sphere (its radius is size[0]) or a capsule, whose
+Fingertips, either
+  * described by a mapping (`hand_config`: a TOML / YAML hand description, or
+    the `fingertips` argument of `load_hand`) naming the body (a URDF link),
+    site or geom of each fingertip, its radius and position; the model file
+    needs no edits (the Shadow hand of the mujoco-mjx wheel is registered
+    this way, each distal pad a sphere fitted to its collision mesh); or
+  * marked in the model by the naming convention (docs/hands-and-objects.md):
+    a geom or site whose name starts with ``fingertip`` marks a fingertip, the
+    rest of its name (after ``fingertip``, stripped of ``_``) names the
+    finger; it must be a sphere (its radius is size[0]) or a capsule, whose
     contact surface is its distal hemisphere (the end at +half-length along
-    its local z, the sphere of radius size[0] there);
-  * fingertips are ordered as the MJCF defines them (geoms, then sites).
-  * Hands whose MJCF has no such markers get them added at load time by a
-    registry entry (the Shadow hand: spheres fitted to the distal pads).
+    its local z); fingertips are ordered as the MJCF defines them (geoms,
+    then sites).
 Each finger's joints are the hinge/slide joints on the kinematic chain from
 the world to its fingertip body (shared joints such as a wrist belong to every
 finger). Torque limits come from the actuators' force ranges (the smaller of
-|lower|, |upper|; `gear` divides), joint stiffness K from position actuators'
-kp; both can be overridden by joint name.
+|lower|, |upper|; `gear` divides) or, for a URDF, its joints' effort limits;
+joint stiffness K from position actuators' kp; both can be overridden by
+joint name.
 
 Units SI; positions in the hand's MJCF world frame unless a pose is applied.
 """
@@ -26,6 +31,8 @@ Units SI; positions in the hand's MJCF world frame unless a pose is applied.
 from __future__ import annotations
 
 import contextlib
+import copy
+import dataclasses
 import hashlib
 import io
 from importlib import resources
@@ -42,6 +49,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 from jaxgrasp import data
 from jaxgrasp.core.types import pytree_dataclass, static_field
+from jaxgrasp.robot import hand_config
 
 FINGERTIP_PREFIX = "fingertip"
 SHIPPED_HANDS_DIR = data.path("hands")
@@ -144,18 +152,6 @@ def _remember(model: mujoco.MjModel) -> str:
     return key
 
 
-def _shadow_spec() -> mujoco.MjSpec:
-    path = resources.files("mujoco.mjx") / "test_data" / "shadow_hand" / "right_hand.xml"
-    spec = mujoco.MjSpec.from_file(str(path))
-    model = spec.compile()
-    for finger in ("th", "ff", "mf", "rf", "lf"):
-        body = f"rh_{finger}distal"
-        center, radius = _fit_pad_sphere(model, model.body(body).id)
-        spec.body(body).add_site(name=f"{FINGERTIP_PREFIX}_{finger}", pos=center,
-                                 size=[radius, 0, 0], type=mujoco.mjtGeom.mjGEOM_SPHERE)
-    return spec
-
-
 def _fit_pad_sphere(model: mujoco.MjModel, body_id: int, depth: float = 0.008):
     """A sphere fitted (least squares) to the distal 8 mm of a body's collision mesh.
 
@@ -186,44 +182,134 @@ def _fit_pad_sphere(model: mujoco.MjModel, body_id: int, depth: float = 0.008):
     return center, radius
 
 
-REGISTRY = {
-    "shadow": _shadow_spec,
-    "kanazawa_standin": lambda: mujoco.MjSpec.from_file(str(SHIPPED_HANDS_DIR / "kanazawa_standin.xml")),
-}
+def _shadow_config() -> hand_config.HandConfig:
+    """The Shadow hand of the mujoco-mjx wheel, unedited: each distal pad a sphere
+    fitted to its collision mesh."""
+    path = Path(str(resources.files("mujoco.mjx") / "test_data" / "shadow_hand" / "right_hand.xml"))
+    return hand_config.HandConfig(model=path, name="shadow", fingertips=tuple(
+        hand_config.FingertipSpec(finger=finger, element="body", name=f"rh_{finger}distal")
+        for finger in ("ff", "mf", "rf", "lf", "th")))
+
+
+def _standin_config() -> hand_config.HandConfig:
+    """The Kanazawa stand-in: its fingertips marked in its MJCF by the naming convention."""
+    return hand_config.HandConfig(model=SHIPPED_HANDS_DIR / "kanazawa_standin.xml",
+                                  name="kanazawa_standin", fingertips=())
+
+
+REGISTRY = {"kanazawa_standin": _standin_config, "shadow": _shadow_config}
+"""Hands known by name: a function returning each one's `hand_config.HandConfig`
+(no fingertips: the model's own markers)."""
 
 
 MJCF_FILES = {"kanazawa_standin": SHIPPED_HANDS_DIR / "kanazawa_standin.xml"}
 
 
 def mjcf_text(source) -> str:
-    """The MJCF text of a hand given by registry name or path, for scenes built
-    around it (jaxgrasp.sim.simulate). Registry hands assembled at load time (the
-    Shadow hand gets its fingertip spheres through MjSpec) have no such file."""
+    """The MJCF text of a hand given by registry name, model path or hand
+    description, for scenes built around it (jaxgrasp.sim.simulate). Scenes
+    need one self-contained MJCF file: the registered hands with one are
+    `MJCF_FILES` (the Shadow hand's meshes are files beside its MJCF)."""
     if isinstance(source, str) and source in REGISTRY:
         if source not in MJCF_FILES:
-            raise HandError("hand", f"{source!r} is assembled at load time and has no single MJCF "
-                            f"file to build a scene from; hands with one: {sorted(MJCF_FILES)} or "
-                            "an MJCF path")
+            raise HandError("hand", f"{source!r} has no self-contained MJCF file to build a "
+                            f"scene from (its meshes are files beside it); hands with one: "
+                            f"{sorted(MJCF_FILES)} or an MJCF path")
         return MJCF_FILES[source].read_text()
-    path = Path(source)
-    if not path.is_file():
-        raise HandError("hand", f"{source!r} is neither a known hand {sorted(REGISTRY)} "
-                        "nor an MJCF file")
-    return path.read_text()
+    config = _config_from(source)
+    if _is_urdf(config.model):
+        raise HandError("hand", f"{str(config.model)!r} is a URDF; simulated scenes are built "
+                        "from MJCF (convert it with MuJoCo's compile tool)")
+    return config.model.read_text()
 
 
-def _spec_from(source) -> tuple[str, mujoco.MjSpec]:
-    """(name, spec) for a registry name or an MJCF path."""
+def _config_from(source) -> hand_config.HandConfig:
+    """The HandConfig of a registry name, a hand description file (TOML / YAML)
+    or a model file (MJCF / URDF, fingertips by the naming convention)."""
+    if isinstance(source, hand_config.HandConfig):
+        return source
     if isinstance(source, str) and source in REGISTRY:
-        return source, REGISTRY[source]()
+        return REGISTRY[source]()
     path = Path(source)
     if not path.is_file():
-        raise HandError("hand", f"{source!r} is neither a known hand {sorted(REGISTRY)} "
-                        "nor an MJCF file")
+        raise HandError("hand", f"{str(source)!r} is neither a known hand {sorted(REGISTRY)} "
+                        "nor a file (MJCF, URDF, or a hand description .toml / .yaml)")
+    if path.suffix.lower() in hand_config.CONFIG_SUFFIXES:
+        try:
+            return hand_config.read(path)
+        except hand_config.HandConfigError as error:
+            raise HandError(f"{path.name}: {error.field}", str(error).split(": ", 1)[1]) \
+                from error
+    return hand_config.HandConfig(model=path, name=path.stem, fingertips=())
+
+
+def _spec_from(config: hand_config.HandConfig) -> mujoco.MjSpec:
+    """The model file as an MjSpec; a URDF keeps every link a body (no fusing of
+    fixed links, so that a fingertip link can be named)."""
     try:
-        return path.stem, mujoco.MjSpec.from_file(str(path))
+        spec = mujoco.MjSpec.from_file(str(config.model))
     except Exception as exc:  # mujoco raises ValueError with the parser's message
-        raise HandError("hand", f"cannot load MJCF {str(path)!r}: {exc}") from exc
+        raise HandError("hand", f"cannot load {str(config.model)!r}: {exc}") from exc
+    if _is_urdf(config.model):
+        spec.compiler.fusestatic = False
+    return spec
+
+
+def _is_urdf(path: Path) -> bool:
+    if path.suffix.lower() == ".urdf":
+        return True
+    with open(path, "rb") as file:
+        return b"<robot" in file.read(4096)
+
+
+def _urdf_efforts(path: Path) -> dict[str, float]:
+    """{joint name: effort limit [N m]} of a URDF's <limit effort=...> (MuJoCo's
+    URDF compiler does not keep them)."""
+    import xml.etree.ElementTree as ET
+    efforts = {}
+    for joint in ET.parse(path).getroot().iter("joint"):
+        limit = joint.find("limit")
+        if limit is not None and limit.get("effort") and joint.get("name"):
+            efforts[joint.get("name")] = abs(float(limit.get("effort")))
+    return efforts
+
+
+def _element_tip(model: mujoco.MjModel, tip: hand_config.FingertipSpec):
+    """(finger, body id, centre in body frame, radius) of one mapped fingertip."""
+    field = f"fingertips.{tip.finger}.{tip.element}"
+    kinds = {"body": mujoco.mjtObj.mjOBJ_BODY, "site": mujoco.mjtObj.mjOBJ_SITE,
+             "geom": mujoco.mjtObj.mjOBJ_GEOM}
+    index = mujoco.mj_name2id(model, kinds[tip.element], tip.name)
+    if index < 0:
+        names = [mujoco.mj_id2name(model, kinds[tip.element], i) for i in
+                 range({"body": model.nbody, "site": model.nsite, "geom": model.ngeom}[tip.element])]
+        raise HandError(field, f"no {tip.element} named {tip.name!r}; the model has "
+                        f"{[n for n in names if n]}")
+    if tip.element == "body":
+        if tip.radius is None:
+            center, radius = _fit_pad_sphere(model, index, tip.fit_depth)
+            return tip.finger, index, center, radius
+        return tip.finger, index, np.array(tip.pos or (0.0, 0.0, 0.0)), tip.radius
+    item = model.site(index) if tip.element == "site" else model.geom(index)
+    body = int(item.bodyid[0])
+    if tip.radius is not None:
+        return tip.finger, body, np.array(tip.pos or item.pos), tip.radius
+    center, radius = _shape_tip(item, field)
+    return tip.finger, body, center, radius
+
+
+def _shape_tip(item, field: str):
+    """(centre in body frame, radius) of a sphere, or of a capsule's distal end."""
+    shape = int(item.type[0])
+    if shape == mujoco.mjtGeom.mjGEOM_SPHERE:
+        offset = np.zeros(3)
+    elif shape == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        offset = np.array([0.0, 0.0, item.size[1]])
+    else:
+        raise HandError(field, "expected a sphere or capsule geom/site (or give radius)")
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, item.quat)
+    return item.pos + rot.reshape(3, 3) @ offset, float(item.size[0])
 
 
 def _fingertips(model: mujoco.MjModel):
@@ -236,19 +322,10 @@ def _fingertips(model: mujoco.MjModel):
             if not name.startswith(FINGERTIP_PREFIX):
                 continue
             item = obj(i)
-            shape = int(item.type[0])
-            if shape == mujoco.mjtGeom.mjGEOM_SPHERE:
-                offset = np.zeros(3)
-            elif shape == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                offset = np.array([0.0, 0.0, item.size[1]])
-            else:
-                raise HandError(f"fingertip {name!r}", "expected a sphere or capsule geom/site")
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, item.quat)
-            center = item.pos + rot.reshape(3, 3) @ offset
+            center, radius = _shape_tip(item, f"fingertip {name!r}")
             finger = name[len(FINGERTIP_PREFIX):].strip("_") or name
-            tips.append((name, finger, int(item.bodyid[0]), center, float(item.size[0])))
-    return [t[1:] for t in tips]
+            tips.append((finger, int(item.bodyid[0]), center, radius))
+    return tips
 
 
 def _chain_joints(model: mujoco.MjModel, body_id: int) -> np.ndarray:
@@ -292,30 +369,62 @@ def _by_joint_name(joint_names, values: dict | None, default, field: str) -> np.
     return out
 
 
-def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None) -> Hand:
-    """Load a hand by registry name ("kanazawa_standin", "shadow") or MJCF path.
+def _kinematics_model(mj: mujoco.MjModel) -> mjx.Model:
+    """The MJX model of the hand's kinematics. MJX refuses models with geom
+    pairs it cannot collide (a URDF's cylinders against boxes); kinematics do
+    not collide, so such a model goes to MJX with its collisions switched off."""
+    try:
+        return mjx.put_model(mj)
+    except NotImplementedError:
+        quiet = copy.copy(mj)
+        quiet.geom_contype[:] = 0
+        quiet.geom_conaffinity[:] = 0
+        return mjx.put_model(quiet)
 
-    tau_max / stiffness: {joint name: value} overrides of the actuator-derived
-    values. Every joint must be a hinge or slide (nq == nv) and end with a
-    finite, positive torque limit.
+
+def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None,
+              fingertips: dict | None = None) -> Hand:
+    """Load a hand: a registry name (`REGISTRY`: "kanazawa_standin", "shadow"), an
+    MJCF or URDF file, or a hand description (.toml / .yaml, `hand_config`).
+
+    fingertips: {finger: {body | link | site | geom: name, radius, pos}}, the
+    mapping of `hand_config` (it replaces the description's and the naming
+    convention's fingertips). tau_max / stiffness: {joint name: value}
+    overrides of the description's, the actuators' and (URDF) the joints'
+    effort limits, in that order of precedence. Every joint must be a hinge or
+    slide (nq == nv) and end with a finite, positive torque limit.
     """
-    name, spec = _spec_from(source)
+    config = _config_from(source)
+    if fingertips is not None:
+        try:
+            config = dataclasses.replace(config, fingertips=hand_config.fingertips(fingertips))
+        except hand_config.HandConfigError as error:
+            raise HandError(error.field, str(error).split(": ", 1)[1]) from error
+    name, spec = config.name, _spec_from(config)
     try:
         mj = spec.compile()
     except Exception as exc:
-        raise HandError("hand", f"MJCF {name!r} does not compile: {exc}") from exc
+        raise HandError("hand", f"model {name!r} does not compile: {exc}") from exc
     if mj.nq != mj.nv or np.any((mj.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
                                 | (mj.jnt_type == mujoco.mjtJoint.mjJNT_BALL)):
         raise HandError("hand", f"{name!r}: only hinge and slide joints are supported (a fixed base)")
-    tips = _fingertips(mj)
+    tips = ([_element_tip(mj, tip) for tip in config.fingertips] if config.fingertips
+            else _fingertips(mj))
     if not tips:
-        raise HandError("hand", f"{name!r} has no fingertips: name sphere/capsule geoms or sites "
+        raise HandError("hand", f"{name!r} has no fingertips: give a fingertips mapping "
+                        f"(docs/hands-and-objects.md) or name sphere/capsule geoms or sites "
                         f"'{FINGERTIP_PREFIX}_<finger>'")
     joint_names = tuple(mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
                         for j in np.argsort(mj.jnt_qposadr))
     tau, kp = _actuated_limits(mj)
-    tau = _by_joint_name(joint_names, tau_max, tau, "tau_max")
-    kp = _by_joint_name(joint_names, stiffness, kp, "stiffness")
+    if _is_urdf(config.model):
+        efforts = {k: v for k, v in _urdf_efforts(config.model).items() if k in joint_names}
+        tau = _by_joint_name(joint_names, {k: v for k, v in efforts.items() if v > 0}, tau,
+                             "tau_max")
+    for overrides in (config.tau_max, tau_max):
+        tau = _by_joint_name(joint_names, overrides, tau, "tau_max")
+    for overrides in (config.stiffness, stiffness):
+        kp = _by_joint_name(joint_names, overrides, kp, "stiffness")
     bad = [joint_names[k] for k in range(mj.nq) if not (np.isfinite(tau[k]) and tau[k] > 0)]
     if bad:
         raise HandError("tau_max", f"joints {bad} have no actuator force range; give tau_max "
@@ -328,7 +437,7 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     # array runs a small compiled program per shape (a new process loads each).
     put = jax.device_put
     return Hand(
-        model=mjx.put_model(mj), tip_center=put(np.stack([t[2] for t in tips])),
+        model=_kinematics_model(mj), tip_center=put(np.stack([t[2] for t in tips])),
         tip_radius=put(np.array([t[3] for t in tips])), tau_max=put(tau),
         stiffness=put(kp), q_lower=put(lower), q_upper=put(upper),
         finger_joints=put(finger_joints),

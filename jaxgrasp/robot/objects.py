@@ -39,12 +39,16 @@ Conventions (SI units: m, m^2, m^3, kg):
 Meshes: OBJ, STL or PLY files read with trimesh (vertices merged), which must
 be closed, consistently oriented, outward-facing surfaces without zero-area
 faces and with positive volume; anything else raises `ObjectError`.
-- Distance: the exact point-triangle distance, by brute force over all
-  triangles: O(faces) per point, fine for meshes of up to a few thousand
-  faces (vmapped over points, XLA holds about 25 floats per point and face:
-  chunk large batches with `jax.lax.map(..., batch_size=...)`). The closest
-  point on a triangle is the projection onto its plane when that falls
-  inside it, else the nearest of the three edge points.
+- Distance: the point-triangle distance to the nearest face, found either
+  by brute force over all triangles (query "exact": O(faces) per point, fine
+  for up to a few thousand faces; vmapped over points, XLA holds about 25
+  floats per point and face: chunk large batches with
+  `jax.lax.map(..., batch_size=...)`), or through a pre-computed grid of
+  nearest faces (query "grid", the default from GRID_MIN_FACES faces on:
+  about 30 point-triangle tests per point whatever the face count, within
+  the error bound stated in `mesh_grid`). The closest point on a triangle is
+  the projection onto its plane when that falls inside it, else the nearest
+  of the three edge points (`triangles`).
 - Sign: from the angle-weighted pseudo-normal (Baerentzen & Aanaes, IEEE TVCG
   2005) of the feature (face interior, edge or vertex) the closest point lies
   on: outside iff (p - closest) . pseudo_normal >= 0. This is exact for closed
@@ -79,6 +83,8 @@ import trimesh
 
 from jaxgrasp import data
 from jaxgrasp.core.types import pytree_dataclass, static_field
+from jaxgrasp.robot import mesh_grid, point_cloud, quadric, triangles
+from jaxgrasp.runtime import array_cache
 
 Array = Any
 
@@ -103,6 +109,15 @@ CURVATURE_RINGS = 2
 # volumes below VOLUME_TOL x bounding radius^3 as zero.
 AREA_TOL = 1e-12
 VOLUME_TOL = 1e-9
+# Mesh queries: "exact" brute force, "grid" (mesh_grid), or "auto": the grid
+# from GRID_MIN_FACES faces on; the pre-computation of meshes of
+# CACHE_MIN_FACES faces or more is kept on disk (MESH_VERSION is its format).
+QUERIES = ("auto", "exact", "grid")
+GRID_MIN_FACES = 10_000
+CACHE_MIN_FACES = 10_000
+MESH_VERSION = 1
+# Faces whose curvature is fitted at once (bounds the fit's memory).
+CURVATURE_CHUNK = 65_536
 # Sides of the convex prism that stands in for a cylinder in MJCF.
 PRISM_SECTIONS = 64
 DEFAULT_DENSITY = 1000.0  # [kg/m^3]
@@ -127,6 +142,7 @@ class ObjectKind(str, enum.Enum):
     CYLINDER = "cylinder"
     CAPSULE = "capsule"
     MESH = "mesh"
+    CLOUD = "cloud"
 
 
 @pytree_dataclass
@@ -145,7 +161,9 @@ class MeshData:
       sharp_vertices (F, 3) bool: corner k touches a sharp edge;
       face_curvature_radius (F,) [m]: smallest curvature radius fitted around
         the face, inf where flat;
-      bounding_radius () [m]: largest vertex distance from the origin.
+      bounding_radius () [m]: largest vertex distance from the origin;
+      grid: a `mesh_grid.NearestGrid` that finds each query's nearest face at a
+        cost independent of F, or None for the exact brute force.
     """
 
     vertices: Array
@@ -159,6 +177,7 @@ class MeshData:
     sharp_vertices: Array
     face_curvature_radius: Array
     bounding_radius: Array
+    grid: mesh_grid.NearestGrid | None = None
 
     @property
     def num_faces(self) -> int:
@@ -171,17 +190,18 @@ class GraspObject:
 
     kind (static): which shape; dims: its dimensions [m] (module docstring:
     sphere (r,), box (x, y, z) full lengths, cylinder (r, h) full length,
-    capsule (r, h) straight-segment length, mesh (0,)); mesh: `MeshData` for
-    meshes, else None; axis (static): 0, 1, 2 for a cylinder's or capsule's
-    axis x, y, z (ignored by the other kinds).
-    Build with `sphere`, `box`, `cylinder`, `capsule`, `load_mesh`,
-    `from_trimesh` or `parse_object_spec`.
+    capsule (r, h) straight-segment length, mesh and cloud (0,)); mesh:
+    `MeshData` for meshes, else None; axis (static): 0, 1, 2 for a cylinder's
+    or capsule's axis x, y, z (ignored by the other kinds); cloud:
+    `point_cloud.CloudData` for point clouds, else None. Build with `sphere`, `box`, `cylinder`, `capsule`, `load_mesh`,
+    `from_trimesh`, `from_point_cloud` or `parse_object_spec`.
     """
 
     kind: ObjectKind = static_field()
     dims: Array
     mesh: MeshData | None = None
     axis: int = static_field(default=1)
+    cloud: point_cloud.CloudData | None = None
 
 
 class SurfaceQuery(NamedTuple):
@@ -273,12 +293,13 @@ def _resolve_mesh_path(path) -> Path:
                       f"directory and in the shipped objects, {SHIPPED_OBJECTS_DIR})")
 
 
-def load_mesh(path) -> GraspObject:
+def load_mesh(path, query: str = "auto") -> GraspObject:
     """An object from an OBJ, STL or PLY file (metres, origin at the CM).
 
     A relative path is tried from the working directory, then from the
-    repository root. Vertices are merged (STL stores none shared); the mesh
-    must pass `from_trimesh`'s checks.
+    shipped objects. Vertices are merged (STL stores none shared); the mesh
+    must pass `from_trimesh`'s checks. query: "auto", "exact" or "grid"
+    (`from_trimesh`).
     """
     import trimesh  # here, not at import: 0.35 s that most commands never use
     resolved = _resolve_mesh_path(path)
@@ -289,7 +310,7 @@ def load_mesh(path) -> GraspObject:
         mesh = trimesh.load(resolved, force="mesh", process=True)
     except Exception as error:  # trimesh raises many types on bad files
         raise ObjectError("object.mesh", f"cannot read mesh '{path}': {error}") from error
-    return from_trimesh(mesh, source=str(path))
+    return from_trimesh(mesh, source=str(path), query=query)
 
 
 def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
@@ -325,10 +346,6 @@ def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
              "(trimesh: mesh.invert())")
 
 
-def _unit(vectors: np.ndarray) -> np.ndarray:
-    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
-
-
 def _edge_data(mesh: trimesh.Trimesh):
     """Per face edge (F, 3): pseudo-normal (F, 3, 3), dihedral angle (F, 3)
     [rad], and the index of the face across it (F, 3)."""
@@ -359,7 +376,7 @@ def _vertex_pseudo_normals(mesh: trimesh.Trimesh) -> np.ndarray:
     summed = np.zeros((len(mesh.vertices), 3))
     weighted = mesh.face_angles[:, :, None] * mesh.face_normals[:, None, :]
     np.add.at(summed, mesh.faces, weighted)
-    return _unit(summed)
+    return quadric.unit(summed)
 
 
 def _patch_vertices(faces: np.ndarray, neighbour: np.ndarray, smooth: np.ndarray,
@@ -391,53 +408,28 @@ def _padded_rows(pattern: scipy.sparse.csr_matrix):
     return indices, mask
 
 
-def _face_frames(normals: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) rows: two unit tangents and the normal of each face."""
-    helper = np.eye(3)[np.argmin(np.abs(normals), axis=1)]
-    tangent = _unit(np.cross(normals, helper))
-    return np.stack([tangent, np.cross(normals, tangent), normals], axis=1)
-
-
-def _quadric_curvatures(local: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Principal curvatures (F, 2) [1/m] at x = y = 0 of the height fields
-    z = f(x, y) = a x^2 + b x y + c y^2 + d x + e y + g fitted (least squares,
-    minimum norm where underdetermined) to the points local (F, m, 3) where
-    mask (F, m)."""
-    span = np.max(np.where(mask, np.max(np.abs(local[..., :2]), axis=2), 0.0), axis=1)
-    x, y, z = np.moveaxis(local / span[:, None, None], 2, 0)
-    design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2) * mask[..., None]
-    a, b, c, fx, fy, _ = np.einsum("fkm,fm->kf", np.linalg.pinv(design), z * mask)
-    first_form = np.stack([1 + fx * fx, fx * fy, fx * fy, 1 + fy * fy], axis=1).reshape(-1, 2, 2)
-    second_form = (np.stack([2 * a, b, b, 2 * c], axis=1).reshape(-1, 2, 2)
-                   / np.sqrt(1 + fx * fx + fy * fy)[:, None, None])
-    # Eigenvalues of first_form^-1 second_form, via the symmetric L^-1 II L^-T.
-    inverse_factor = np.linalg.inv(np.linalg.cholesky(first_form))
-    symmetric = inverse_factor @ second_form @ np.swapaxes(inverse_factor, 1, 2)
-    return np.linalg.eigvalsh(symmetric) / span[:, None]
-
-
 def _face_curvature_radii(mesh: trimesh.Trimesh, neighbour: np.ndarray, smooth: np.ndarray,
                           flat_radius: float) -> np.ndarray:
-    """Per face (F,): the fitted smallest curvature radius [m], inf if flat."""
+    """Per face (F,): the fitted smallest curvature radius [m], inf if flat
+    (fitted CURVATURE_CHUNK faces at a time, so that large meshes fit in memory)."""
     patches = _patch_vertices(np.asarray(mesh.faces), neighbour, smooth, len(mesh.vertices),
                               CURVATURE_RINGS)
-    members, mask = _padded_rows(patches)
-    offsets = mesh.vertices[members] - mesh.triangles_center[:, None, :]
-    local = np.einsum("fij,fmj->fmi", _face_frames(mesh.face_normals), offsets)
-    largest = np.max(np.abs(_quadric_curvatures(local, mask)), axis=1)
+    frames, centres = quadric.frames(mesh.face_normals), mesh.triangles_center
+    largest = np.empty(len(mesh.faces))
+    for start in range(0, len(mesh.faces), CURVATURE_CHUNK):
+        rows = slice(start, start + CURVATURE_CHUNK)
+        members, mask = _padded_rows(patches[rows])
+        offsets = mesh.vertices[members] - centres[rows, None, :]
+        local = np.einsum("fij,fmj->fmi", frames[rows], offsets)
+        largest[rows] = np.max(np.abs(quadric.principal_curvatures(local, mask)), axis=1)
     with np.errstate(divide="ignore"):
         radii = 1.0 / largest
     return np.where(radii > flat_radius, np.inf, radii)
 
 
-def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>") -> GraspObject:
-    """An object from a trimesh mesh (metres, its frame = the object frame).
-
-    Raises ObjectError (field "object.mesh") when the mesh is empty, has
-    zero-area faces, is not watertight, is inconsistently or inward oriented,
-    or encloses zero volume. `source` names it in messages.
-    """
-    label = Path(source).name if source else "<trimesh>"
+def _mesh_arrays(mesh: trimesh.Trimesh, label: str, grid: bool) -> dict[str, np.ndarray]:
+    """Everything the queries pre-compute from a mesh (numpy), after its checks;
+    with grid, the nearest-face grid's arrays too (prefixed "grid_")."""
     _check_mesh(mesh, label)
     vertices = np.asarray(mesh.vertices, dtype=float)
     faces = np.asarray(mesh.faces, dtype=np.int64)
@@ -446,15 +438,83 @@ def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>") -> GraspObjec
     sharp_edges = edge_angles > SHARP_EDGE_ANGLE
     sharp_vertex = np.zeros(len(vertices), dtype=bool)
     sharp_vertex[mesh.edges[sharp_edges.ravel()].ravel()] = True
-    radii = _face_curvature_radii(mesh, neighbour, ~sharp_edges, FLAT_RADIUS * bounding_radius)
+    arrays = {
+        "vertices": vertices, "faces": faces, "face_normals": np.asarray(mesh.face_normals),
+        "face_areas": np.asarray(mesh.area_faces), "edge_normals": edge_normals,
+        "vertex_normals": _vertex_pseudo_normals(mesh)[faces], "sharp_edges": sharp_edges,
+        "sharp_vertices": sharp_vertex[faces],
+        "face_curvature_radius": _face_curvature_radii(mesh, neighbour, ~sharp_edges,
+                                                       FLAT_RADIUS * bounding_radius),
+        "bounding_radius": np.asarray(bounding_radius)}
+    if grid:
+        built = mesh_grid.build(vertices, faces)
+        arrays.update({f"grid_{name}": value for name, value in built.items()})
+    return arrays
+
+
+def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>",
+                 query: str = "auto") -> GraspObject:
+    """An object from a trimesh mesh (metres, its frame = the object frame).
+
+    query: "exact" (brute force over all faces), "grid" (the nearest-face grid
+    of `mesh_grid`: cost independent of the face count, within its stated
+    error bound) or "auto" (the grid from GRID_MIN_FACES faces on). Meshes of
+    CACHE_MIN_FACES faces or more keep their pre-computation on disk under a
+    hash of their vertices and faces (`runtime.array_cache`), so that a
+    second load skips it.
+
+    Raises ObjectError (field "object.mesh") when the mesh is empty, has
+    zero-area faces, is not watertight, is inconsistently or inward oriented,
+    or encloses zero volume; field "object.query" for an unknown query. `source`
+    names the mesh in messages.
+    """
+    if query not in QUERIES:
+        raise ObjectError("object.query", f"expected one of {', '.join(QUERIES)}, "
+                          f"got {_shown(query)}")
+    label = Path(source).name if source else "<trimesh>"
+    grid = query == "grid" or (query == "auto" and len(mesh.faces) >= GRID_MIN_FACES)
+
+    def compute():
+        return _mesh_arrays(mesh, label, grid)
+
+    if len(mesh.faces) >= CACHE_MIN_FACES:
+        key = array_cache.digest(np.asarray(mesh.vertices, dtype=float),
+                                 np.asarray(mesh.faces, dtype=np.int64), grid, MESH_VERSION,
+                                 mesh_grid.VERSION, mesh_grid.MAX_CELLS)
+        arrays = array_cache.cached("meshes", key, compute)
+    else:
+        arrays = compute()
+    put = jax.device_put
+    face_grid = mesh_grid.from_arrays({name[5:]: value for name, value in arrays.items()
+                                       if name.startswith("grid_")}) if grid else None
+    faces = arrays["faces"]
     data = MeshData(
-        vertices=jnp.asarray(vertices), faces=jnp.asarray(faces),
-        triangles=jnp.asarray(vertices[faces]), face_normals=jnp.asarray(mesh.face_normals),
-        face_areas=jnp.asarray(mesh.area_faces), edge_normals=jnp.asarray(edge_normals),
-        vertex_normals=jnp.asarray(_vertex_pseudo_normals(mesh)[faces]),
-        sharp_edges=jnp.asarray(sharp_edges), sharp_vertices=jnp.asarray(sharp_vertex[faces]),
-        face_curvature_radius=jnp.asarray(radii), bounding_radius=jnp.asarray(bounding_radius))
+        vertices=put(arrays["vertices"]), faces=put(faces),
+        triangles=put(arrays["vertices"][faces]), face_normals=put(arrays["face_normals"]),
+        face_areas=put(arrays["face_areas"]), edge_normals=put(arrays["edge_normals"]),
+        vertex_normals=put(arrays["vertex_normals"]), sharp_edges=put(arrays["sharp_edges"]),
+        sharp_vertices=put(arrays["sharp_vertices"]),
+        face_curvature_radius=put(arrays["face_curvature_radius"]),
+        bounding_radius=put(arrays["bounding_radius"]), grid=face_grid)
     return GraspObject(kind=ObjectKind.MESH, dims=jnp.zeros(0), mesh=data)
+
+
+def from_point_cloud(points, normals=None, noise: float = 0.0,
+                     neighbours: int = point_cloud.DEFAULT_NEIGHBOURS,
+                     viewpoint=None) -> GraspObject:
+    """An object from a partial, noisy view: points (N, 3) [m] in the object
+    frame, optional normals (N, 3) (else estimated), the sensor's noise
+    (standard deviation [m]), the neighbours of each local fit, and the
+    sensor's position [m] (orients the normals; default: away from the
+    cloud's centroid). `point_cloud` says how it is fitted and queried, and
+    `position_bound` gives the contact-position bound P_max it implies.
+    Raises ObjectError naming the field ("object.points", ...)."""
+    try:
+        arrays = point_cloud.fit(points, normals, noise, neighbours, viewpoint)
+    except point_cloud.CloudError as error:
+        raise ObjectError(f"object.{error.field}", str(error).split(": ", 1)[1]) from error
+    return GraspObject(kind=ObjectKind.CLOUD, dims=jnp.zeros(0),
+                       cloud=point_cloud.from_arrays(arrays))
 
 
 # ---------------------------------------------------------------------------
@@ -472,7 +532,7 @@ def shipped_objects() -> dict[str, Path]:
 def _spec_help() -> str:
     names = ", ".join(shipped_objects()) or "none"
     return ("expected cylinder:r=R,h=H[,axis=y], box:x=X,y=Y,z=Z, sphere:r=R, "
-            "capsule:r=R,h=H[,axis=y], mesh:path=FILE, a path ending "
+            "capsule:r=R,h=H[,axis=y], mesh:path=FILE[,query=auto|exact|grid], a path ending "
             f"{'/'.join(MESH_SUFFIXES)}, or a shipped object name ({names})")
 
 
@@ -508,7 +568,7 @@ def parse_object_spec(spec: str) -> GraspObject:
 
     "cylinder:r=0.038,h=0.025[,axis=y]", "box:x=0.05,y=0.03,z=0.02",
     "sphere:r=0.03", "capsule:r=0.02,h=0.08[,axis=y]" (metres; module
-    docstring for the meaning of each dimension), "mesh:path=FILE",
+    docstring for the meaning of each dimension), "mesh:path=FILE[,query=grid]",
     a path ending .stl/.obj/.ply, or the name of a shipped mesh ("egg").
     Raises ObjectError naming the offending field.
     """
@@ -608,73 +668,19 @@ def _capsule_query(obj, p) -> SurfaceQuery:
 # JAX queries: meshes
 
 
-def _dot(u, w):
-    """Dot products over the leading (xyz) axis: elementwise, so XLA fuses them."""
-    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
-
-
-def _cross(u, w):
-    """Cross products over the leading (xyz) axis."""
-    return jnp.stack([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
-                      u[0] * w[1] - u[1] * w[0]])
-
-
-class _TriangleParts(NamedTuple):
-    """Triangles (F of them) seen from a point p; xyz-leading layouts, edge k
-    from corner k to corner k+1:
-      corners, edges (3, 3, F) [xyz, k, face]; normal (3, F) (b - a) x (c - a);
-      inside (F,): p's projection onto the plane falls in the triangle;
-      offset (F,): p - projection = offset * normal;
-      t (3, F): parameter of the closest point on edge k (0 at corner k);
-      edge_sq (3, F): squared distance from p to that point."""
-
-    corners: Array
-    edges: Array
-    normal: Array
-    inside: Array
-    offset: Array
-    t: Array
-    edge_sq: Array
-
-
-def _triangle_parts(p, triangles) -> _TriangleParts:
-    """The quantities of `_TriangleParts` for triangles (F, 3, 3) [face, corner, xyz]."""
-    corners = jnp.transpose(triangles, (2, 1, 0))
-    edges = jnp.roll(corners, -1, axis=1) - corners
-    normal = _cross(edges[:, 0], -edges[:, 2])
-    to_p = p[:, None, None] - corners
-    inward = _cross(normal[:, None], edges)  # in-plane, into the triangle
-    inside = jnp.all(_dot(to_p, inward) >= 0.0, axis=0)
-    along, length_sq = _dot(to_p, edges), _dot(edges, edges)
-    t = jnp.clip(along / length_sq, 0.0, 1.0)
-    edge_sq = _dot(to_p, to_p) - 2.0 * t * along + t * t * length_sq
-    offset = _dot(to_p[:, 0], normal) / _dot(normal, normal)
-    return _TriangleParts(corners, edges, normal, inside, offset, t, edge_sq)
-
-
-def _triangle_distances_sq(p, triangles):
-    """Squared distances (F,) from p to each triangle (F, 3, 3)."""
-    parts = _triangle_parts(p, triangles)
-    plane_sq = parts.offset ** 2 * _dot(parts.normal, parts.normal)
-    return jnp.where(parts.inside, plane_sq, jnp.min(parts.edge_sq, axis=0))
-
-
-def _closest_on_triangle(p, triangle):
-    """Closest point of one triangle (3, 3) to p, and the feature it lies on:
-    0 interior, 1 + k edge k (corners k, k+1), 4 + k corner k."""
-    parts = jax.tree_util.tree_map(lambda x: x[..., 0], _triangle_parts(p, triangle[None]))
-    k = jnp.argmin(parts.edge_sq)
-    t = parts.t[k]
-    on_edge = parts.corners[:, k] + t * parts.edges[:, k]
-    edge_feature = jnp.where(t == 0.0, 4 + k, jnp.where(t == 1.0, 4 + (k + 1) % 3, 1 + k))
-    return (jnp.where(parts.inside, p - parts.offset * parts.normal, on_edge),
-            jnp.where(parts.inside, 0, edge_feature))
+def _nearest_face(mesh: MeshData, p):
+    """The face nearest p: through the mesh's grid where it has one, else by
+    brute force over all triangles; no gradient flows through the choice."""
+    if mesh.grid is not None:
+        return mesh_grid.nearest_face(mesh.grid, mesh.triangles, p)
+    return jnp.argmin(triangles.distances_sq(jax.lax.stop_gradient(p), mesh.triangles))
 
 
 def _mesh_closest(mesh: MeshData, p):
-    """(SurfaceQuery, closest face index) by brute force over all triangles."""
-    face = jnp.argmin(_triangle_distances_sq(jax.lax.stop_gradient(p), mesh.triangles))
-    closest, feature = _closest_on_triangle(p, mesh.triangles[face])
+    """(SurfaceQuery, closest face index): the nearest face, then the exact
+    closest point on it and the sign from its pseudo-normal."""
+    face = _nearest_face(mesh, p)
+    closest, feature = triangles.closest_on_triangle(p, mesh.triangles[face])
     pseudo_normals = jnp.concatenate([mesh.face_normals[face][None], mesh.edge_normals[face],
                                       mesh.vertex_normals[face]])
     pseudo = pseudo_normals[feature]
@@ -695,6 +701,7 @@ _QUERIES = {
     ObjectKind.BOX: lambda obj, p: _box_query(p, _box_half(obj)),
     ObjectKind.CYLINDER: _cylinder_query,
     ObjectKind.MESH: _mesh_query,
+    ObjectKind.CLOUD: lambda obj, p: SurfaceQuery(*point_cloud.query(obj.cloud, p)),
 }
 
 
@@ -721,6 +728,8 @@ def signed_distance(obj: GraspObject, point):
 def _bounding_radius(obj):
     if obj.kind is ObjectKind.MESH:
         return obj.mesh.bounding_radius
+    if obj.kind is ObjectKind.CLOUD:
+        return obj.cloud.bounding_radius
     if obj.kind is ObjectKind.BOX:
         return jnp.linalg.norm(_box_half(obj))
     if obj.kind is ObjectKind.CYLINDER:
@@ -737,7 +746,7 @@ def _on_faces(coordinates, half, tol):
 def _mesh_curvature_radius(mesh: MeshData, p, tol):
     query, face = _mesh_closest(mesh, p)
     corners = mesh.triangles[face]
-    edge_gap_sq = _triangle_parts(query.point, corners[None]).edge_sq[:, 0]
+    edge_gap_sq = triangles.parts(query.point, corners[None]).edge_sq[:, 0]
     corner_gap = jnp.linalg.norm(query.point - corners, axis=1)
     on_sharp = (jnp.any(mesh.sharp_edges[face] & (edge_gap_sq <= tol ** 2))
                 | jnp.any(mesh.sharp_vertices[face] & (corner_gap <= tol)))
@@ -755,6 +764,8 @@ def curvature_radius(obj: GraspObject, point):
     tol = EDGE_TOL * _bounding_radius(obj)
     if obj.kind is ObjectKind.MESH:
         return _mesh_curvature_radius(obj.mesh, point, tol)
+    if obj.kind is ObjectKind.CLOUD:
+        return point_cloud.curvature_radius(obj.cloud, point)
     if obj.kind in (ObjectKind.SPHERE, ObjectKind.CAPSULE):
         return obj.dims[0] * jnp.ones_like(point[0])
     surface = closest_point(obj, point).point
@@ -767,6 +778,16 @@ def curvature_radius(obj: GraspObject, point):
     on_cap, on_side = _on_faces(jnp.stack([axial, radial]), jnp.stack([0.5 * obj.dims[1],
                                                                        obj.dims[0]]), tol)
     return jnp.where(on_cap & on_side, 0.0, jnp.where(on_cap, jnp.inf, obj.dims[0]))
+
+
+def position_bound(obj: GraspObject, point):
+    """The contact-position bound [m] that the object's own uncertainty implies
+    at the surface point closest to `point` (3,): a point cloud's perception
+    bound (`point_cloud` module docstring); 0 for primitives and meshes, which
+    are taken as exact (their P_max is the user's)."""
+    if obj.kind is ObjectKind.CLOUD:
+        return point_cloud.position_bound(obj.cloud, jnp.asarray(point))
+    return jnp.zeros_like(jnp.asarray(point, dtype=float)[0])
 
 
 # ---------------------------------------------------------------------------
@@ -846,6 +867,7 @@ _SAMPLERS = {
     ObjectKind.BOX: _sample_box,
     ObjectKind.CYLINDER: _sample_cylinder,
     ObjectKind.MESH: _sample_mesh,
+    ObjectKind.CLOUD: lambda obj, key, count: point_cloud.sample(obj.cloud, key, count),
 }
 
 
@@ -865,6 +887,9 @@ def to_trimesh(obj: GraspObject, sections: int = PRISM_SECTIONS) -> trimesh.Trim
     (`sections` around a cylinder's or capsule's axis; a sphere is an
     icosphere of 642 vertices)."""
     import trimesh
+    if obj.kind is ObjectKind.CLOUD:
+        raise ObjectError("object", "a point cloud has no surface mesh to export; simulate "
+                          "the object it was seen from")
     dims = [float(d) for d in np.asarray(obj.dims)]
     if obj.kind is ObjectKind.MESH:
         return trimesh.Trimesh(np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),
@@ -929,6 +954,8 @@ def to_mjcf(obj: GraspObject, name: str = "object", pos=(0.0, 0.0, 0.0),
     the geom's volume. geom_attributes (e.g. {"friction": "0.5 0.005 0.0001"})
     are added to the geom.
     """
+    if obj.kind is ObjectKind.CLOUD:
+        to_trimesh(obj)  # raises: a cloud has no mesh to collide with
     if mass is not None:
         _positive("mass", mass)
     _positive("density", density)
