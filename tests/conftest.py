@@ -147,7 +147,7 @@ LONGEST_FIRST = (
     "test_gradients.py", "test_search.py", "test_hand.py", "test_devices.py",
     "test_contacts.py", "test_lp_solvers.py", "test_program.py", "test_rank.py", "test_cli.py",
     "test_dense.py", "test_family.py", "test_solver_accuracy.py", "test_hostile_input.py",
-    "test_quality.py", "test_outcome.py",
+    "test_quality.py", "test_outcome.py", "test_mesh_grid.py",
     "test_fused.py", "test_tour.py", "test_simulate.py", "test_install.py", "test_sweep.py",
     "test_capacity.py",
 )

@@ -17,33 +17,34 @@ EFFORTS = {"thumb_j1": 0.6, "thumb_j2": 0.4, "index_j1": 0.5, "index_j2": 0.3,
            "middle_j1": 0.55, "middle_j2": 0.35}
 
 
+def segment_urdf(link, parent, joint, origin, axis, limits, mass, radius, length):
+    """A cylindrical link and the revolute joint that carries it."""
+    lower, upper, effort = limits
+    return textwrap.dedent(f"""
+      <link name="{link}">
+        <inertial><mass value="{mass}"/><inertia ixx="1e-6" iyy="1e-6" izz="1e-6" ixy="0" ixz="0" iyz="0"/></inertial>
+        <collision><origin xyz="0 0 {length / 2}"/><geometry><cylinder radius="{radius}" length="{length}"/></geometry></collision>
+      </link>
+      <joint name="{joint}" type="revolute">
+        <parent link="{parent}"/><child link="{link}"/>
+        <origin xyz="{origin}" rpy="0 0 0"/><axis xyz="{axis}"/>
+        <limit lower="{lower}" upper="{upper}" effort="{effort}" velocity="3"/>
+      </joint>""")
+
+
 def finger_urdf(name, origin, axis="0 1 0"):
     """Two revolute joints and a fixed tip link of one finger."""
-    return textwrap.dedent(f"""
-      <link name="{name}_proximal">
-        <inertial><mass value="0.02"/><inertia ixx="1e-6" iyy="1e-6" izz="1e-6" ixy="0" ixz="0" iyz="0"/></inertial>
-        <collision><origin xyz="0 0 0.02"/><geometry><cylinder radius="0.007" length="0.04"/></geometry></collision>
-      </link>
-      <joint name="{name}_j1" type="revolute">
-        <parent link="palm"/><child link="{name}_proximal"/>
-        <origin xyz="{origin}" rpy="0 0 0"/><axis xyz="{axis}"/>
-        <limit lower="-0.5" upper="1.5" effort="{EFFORTS[name + '_j1']}" velocity="3"/>
-      </joint>
-      <link name="{name}_distal">
-        <inertial><mass value="0.01"/><inertia ixx="1e-6" iyy="1e-6" izz="1e-6" ixy="0" ixz="0" iyz="0"/></inertial>
-        <collision><origin xyz="0 0 0.015"/><geometry><cylinder radius="0.006" length="0.03"/></geometry></collision>
-      </link>
-      <joint name="{name}_j2" type="revolute">
-        <parent link="{name}_proximal"/><child link="{name}_distal"/>
-        <origin xyz="0 0 0.04"/><axis xyz="{axis}"/>
-        <limit lower="0" upper="1.6" effort="{EFFORTS[name + '_j2']}" velocity="3"/>
-      </joint>
+    return (segment_urdf(f"{name}_proximal", "palm", f"{name}_j1", origin, axis,
+                         (-0.5, 1.5, EFFORTS[name + "_j1"]), 0.02, 0.007, 0.04)
+            + segment_urdf(f"{name}_distal", f"{name}_proximal", f"{name}_j2", "0 0 0.04", axis,
+                           (0, 1.6, EFFORTS[name + "_j2"]), 0.01, 0.006, 0.03)
+            + textwrap.dedent(f"""
       <link name="{name}_tip">
         <collision><geometry><sphere radius="{TIP_RADIUS}"/></geometry></collision>
       </link>
       <joint name="{name}_tip_joint" type="fixed">
         <parent link="{name}_distal"/><child link="{name}_tip"/><origin xyz="0 0 0.03"/>
-      </joint>""")
+      </joint>"""))
 
 
 URDF = (

@@ -14,9 +14,9 @@ disk under the mesh's hash):
   its bounding box grown by BAND, and the smallest distance kept per point
   (a grid point within BAND of the surface lies in its nearest face's grown
   box, so it is found);
-- beyond the band, the face whose centroid is nearest (scipy's KD-tree): a
-  starting guess for points away from the surface, such as fingertip
-  centres a tip radius off it;
+- beyond the band, the nearest (by exact distance) of the FAR_CANDIDATES
+  faces whose centroids are nearest (scipy's KD-tree): for points away from
+  the surface, such as fingertip centres a tip radius off it;
 - per face, the faces that share a vertex with it.
 
 A query (`nearest_face`, one point p, vmapped outside) takes the faces of
@@ -59,7 +59,9 @@ WALK_STEPS = 16            # greedy steps over vertex rings after the corner pic
 BAND_CELLS = math.sqrt(3)  # exact nearest faces within BAND_CELLS x h of the surface
 MARGIN_CELLS = 4           # the grid extends this many cells beyond the bounding box
 PAIRS_PER_CHUNK = 1 << 20  # face x grid-point pairs per call of the rasterising kernel
-VERSION = 3                # of the pre-computation (part of the disk cache key)
+FAR_CANDIDATES = 16        # faces by nearest centroid tested for each grid point beyond the band
+FAR_CHUNK = 1 << 16        # grid points per call of that test
+VERSION = 4                # of the pre-computation (part of the disk cache key)
 
 
 @pytree_dataclass
@@ -152,6 +154,35 @@ def vertex_rings(faces: np.ndarray, num_vertices: int) -> np.ndarray:
     return np.where(ring < 0, np.arange(count)[:, None], ring).astype(np.int32)
 
 
+@jax.jit
+def _nearest_of(tri, candidates, points):
+    """For each point, the candidate face (of candidates (M, k)) nearest it."""
+    def one(p, faces):
+        return faces[jnp.argmin(triangles.distances_sq(p, tri[faces]))]
+    return jax.vmap(one)(points, candidates)
+
+
+def _nearest_of_near_centroids(tri: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """For points away from the surface: the nearest of the FAR_CANDIDATES faces
+    whose centroids are nearest (scipy's KD-tree), by exact distance."""
+    import scipy.spatial
+
+    count = min(FAR_CANDIDATES, len(tri))
+    candidates = scipy.spatial.cKDTree(tri.mean(axis=1)).query(points, count, workers=-1)[1]
+    candidates = candidates.reshape(len(points), count)
+    out = np.empty(len(points), dtype=np.int32)
+    device_tri = jnp.asarray(tri)
+    for start in range(0, len(points), FAR_CHUNK):
+        part = slice(start, start + FAR_CHUNK)
+        size = len(points[part])
+        pad = FAR_CHUNK - size
+        chosen = _nearest_of(device_tri,
+                             jnp.asarray(np.pad(candidates[part], ((0, pad), (0, 0)), mode="edge")),
+                             jnp.asarray(np.pad(points[part], ((0, pad), (0, 0)), mode="edge")))
+        out[part] = np.asarray(chosen)[:size]
+    return out
+
+
 def build(vertices, faces, max_cells: int = MAX_CELLS) -> dict[str, np.ndarray]:
     """The pre-computation of the module docstring, as numpy arrays (origin,
     spacing, nearest, neighbours) for `from_arrays`; vertices (V, 3) [m],
@@ -171,8 +202,7 @@ def build(vertices, faces, max_cells: int = MAX_CELLS) -> dict[str, np.ndarray]:
     if not np.all(in_band):
         far = np.flatnonzero(~in_band.ravel())
         points = origin + np.stack(np.unravel_index(far, shape), axis=1) * spacing
-        centroids = vertices[faces].mean(axis=1)
-        nearest.ravel()[far] = scipy.spatial.cKDTree(centroids).query(points, workers=-1)[1]
+        nearest.ravel()[far] = _nearest_of_near_centroids(vertices[faces], points)
     return {"origin": origin, "spacing": np.asarray(spacing), "nearest": nearest,
             "neighbours": vertex_rings(faces, len(vertices))}
 

@@ -505,8 +505,8 @@ def from_point_cloud(points, normals=None, noise: float = 0.0,
     """An object from a partial, noisy view: points (N, 3) [m] in the object
     frame, optional normals (N, 3) (else estimated), the sensor's noise
     (standard deviation [m]), the neighbours of each local fit, and the
-    sensor's position [m] (orients the normals; default: away from the
-    cloud's centroid). `point_cloud` says how it is fitted and queried, and
+    sensor's position [m], one (3,) or one per point (N, 3) for merged views
+    (orients the normals; default: away from the cloud's centroid). `point_cloud` says how it is fitted and queried, and
     `position_bound` gives the contact-position bound P_max it implies.
     Raises ObjectError naming the field ("object.points", ...)."""
     try:

@@ -6,6 +6,10 @@ Pre-computation (`fit`, numpy and scipy's KD-tree, once per cloud; wrapped by
 fewer leave the fitted slope, and with it the contact error from a fingertip
 centre, several times noisier; tests/test_point_cloud.py):
 
+- a noisy cloud (noise sigma > 0) is first averaged in voxels of 2 sigma
+  (each average's noise sigma / sqrt(its count)), so that the neighbourhoods
+  span several noise widths however dense the scan;
+
 - each sample's k nearest neighbours and its local spacing s (the median
   distance to its six nearest);
 - its normal: the smallest principal axis of its neighbourhood (or the given
@@ -67,6 +71,7 @@ DEFAULT_NEIGHBOURS = 64
 BLEND_NEIGHBOURS = 16    # of them, the nearest blended by a query
 WALK_NEIGHBOURS = 8      # of them, the nearest the grid's walk may step to
 SPACING_NEIGHBOURS = 6   # the local spacing: median distance to this many nearest samples
+VOXEL_NOISE = 2.0        # noisy clouds are averaged in voxels of this many noise sigmas
 BOUND_SIGMAS = 3.0       # the fit's terms of the bound, in standard deviations
 
 
@@ -130,9 +135,29 @@ def _checked(points, normals, noise, neighbours, viewpoint):
         normals = normals / length[:, None]
     if viewpoint is not None:
         viewpoint = np.asarray(viewpoint, dtype=float)
-        if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
-            raise CloudError("viewpoint", f"expected 3 finite numbers [m], got {viewpoint!r}")
+        if viewpoint.shape not in ((3,), points.shape) or not np.all(np.isfinite(viewpoint)):
+            raise CloudError("viewpoint", f"expected 3 finite numbers [m] or one sensor position "
+                             f"per point {points.shape}, got shape {viewpoint.shape}")
+        viewpoint = np.broadcast_to(viewpoint, points.shape)
     return points, normals, float(noise), int(neighbours), viewpoint
+
+
+def voxel_average(points, normals, viewpoint, size: float):
+    """Points (and their normals and sensors) averaged per cubic voxel of the
+    given size [m], and how many each average holds."""
+    cells = np.floor(points / size).astype(np.int64)
+    _, group, count = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    group = group.ravel()
+
+    def mean(a):
+        return None if a is None else np.stack(
+            [np.bincount(group, a[:, k]) for k in range(3)], axis=1) / count[:, None]
+
+    averaged_normals = mean(normals)
+    if averaged_normals is not None:
+        length = np.linalg.norm(averaged_normals, axis=1, keepdims=True)
+        averaged_normals = averaged_normals / np.maximum(length, 1e-300)
+    return mean(points), averaged_normals, mean(viewpoint), count
 
 
 def fit(points, normals=None, noise: float = 0.0, neighbours: int = DEFAULT_NEIGHBOURS,
@@ -141,6 +166,13 @@ def fit(points, normals=None, noise: float = 0.0, neighbours: int = DEFAULT_NEIG
     import scipy.spatial
 
     points, normals, noise, k, viewpoint = _checked(points, normals, noise, neighbours, viewpoint)
+    counts = np.ones(len(points))
+    if noise > 0:
+        points, normals, viewpoint, counts = voxel_average(points, normals, viewpoint,
+                                                           VOXEL_NOISE * noise)
+        if len(points) < k + 1:
+            raise CloudError("points", f"expected at least {k + 1} voxels of {VOXEL_NOISE} x "
+                             f"noise, got {len(points)}; the cloud is too small for its noise")
     tree = scipy.spatial.cKDTree(points)
     distance, index = tree.query(points, k + 1)  # column 0: the sample itself
     spacing = np.median(distance[:, 1:SPACING_NEIGHBOURS + 1], axis=1)
@@ -160,7 +192,7 @@ def fit(points, normals=None, noise: float = 0.0, neighbours: int = DEFAULT_NEIG
     design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
     residual = np.sqrt(np.sum((z - np.einsum("nkm,nm->nk", design, coefficients)) ** 2, axis=1)
                        / max(k + 1 - 6, 1))
-    sigma = np.maximum(noise, residual)
+    sigma = np.maximum(noise / np.sqrt(counts), residual)
     # The fit's covariance sigma^2 (D^T D)^-1: the standard deviations of the
     # surface's offset g and slope (d, e) at the sample.
     covariance = np.linalg.pinv(np.einsum("nki,nkj->nij", design, design))
