@@ -12,8 +12,9 @@ point-triangle pairs allow; their time per query is scaled to `queries`,
 which the table says), with the grid's distance error on them.
 
 Then `candidates.generate` (4096 contact sets, IK, contacts, LP (29)) on the
-shipped puck (2496 faces, brute force) and on the puck subdivided to 159744
-faces (the same shape, through the grid), cold and warm, in the same run.
+shipped puck (2496 faces, brute force) and on the puck Loop-subdivided to
+159744 faces (smoothed, like a scan of it; through the grid), cold and warm,
+in the same run.
 Writes experiments/results/bench_mesh_queries_<device><tag>.json and prints
 the tables.
 """
@@ -133,10 +134,10 @@ def bench_candidates(n: int) -> list[dict]:
     hand = hand_lib.load_hand("kanazawa_standin")
     fingers = tuple(hand.finger_index(f) for f in ("thumb", "index", "middle"))
     puck = trimesh.load(objects.SHIPPED_OBJECTS_DIR / "puck.stl", force="mesh")
-    fine = puck.subdivide().subdivide().subdivide()
+    fine = puck.subdivide_loop(iterations=3)  # smooth, like a scan: no facet kinks
     rows = []
     for name, obj in (("puck", objects.from_trimesh(puck, query="exact")),
-                      ("puck subdivided", objects.from_trimesh(fine, query="grid"))):
+                      ("puck, Loop-subdivided", objects.from_trimesh(fine, query="grid"))):
         for run in ("cold", "warm"):
             result = candidates.generate(hand, obj, fingers, n, {"model": "fpc"},
                                          seed=0 if run == "cold" else 1,
@@ -152,7 +153,8 @@ def bench_candidates(n: int) -> list[dict]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--faces", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    parser.add_argument("--faces", type=int, nargs="*", default=[1000, 10000, 100000, 1000000],
+                        help="mesh sizes (none: the candidates only)")
     parser.add_argument("--queries", type=int, default=1_000_000)
     parser.add_argument("--exact-pairs", type=float, default=2e8)
     parser.add_argument("--candidates", type=int, default=4096, help="0 skips them")
@@ -173,11 +175,12 @@ def main(argv=None) -> int:
     out.write_text(json.dumps({"machine": platform.machine(), "device": str(jax.devices()[0]),
                                "cpu_count": os.cpu_count(), "jax": jax.__version__,
                                "sizes": sizes, "candidates": rows}, indent=1) + "\n")
-    print(f"\n{args.queries} closest-point + curvature queries (exact: timed on the first "
-          "few, scaled)\n")
-    print("| faces | grid h [mm] | pre-computation s | grid s | exact s | grid faster | "
-          "exact face | max error [um] | bound [um] |")
-    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    if sizes:
+        print(f"\n{args.queries} closest-point + curvature queries (exact: timed on the first "
+              "few, scaled)\n")
+        print("| faces | grid h [mm] | pre-computation s | grid s | exact s | grid faster | "
+              "exact face | max error [um] | bound [um] |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in sizes:
         print(f"| {r['faces']} | {1e3 * r['grid_spacing_m']:.2f} | {r['precompute_s']:.1f} | "
               f"{r['grid_seconds']:.2f} | {r['exact_seconds_scaled']:.1f} "
