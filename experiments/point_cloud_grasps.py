@@ -110,7 +110,9 @@ def simulate_sample(hand, hand_name, true_obj, fingers, settings, q, offsets, tr
     schedule = simulate.Schedule()
     scene = plans_lib.scene_for(hand, hand_lib.mjcf_text(hand_name), true_obj, fingers,
                                 settings, "fpc", schedule, "fingertips")
-    perturbation = plans_lib.perturbation_of(settings)
+    # No displacement beyond the cloud's own error: the plan made on the cloud
+    # meets the true object where it is; weight and CM vary as in the REWS.
+    perturbation = plans_lib.perturbation_of({**settings, "p_max_object": 0.0})
     rates = []
     for qq, offset in zip(q, offsets):
         inputs = simulate.draw_trials(np.asarray(qq), np.asarray(qq) + np.asarray(offset), trials,

@@ -156,8 +156,8 @@ def test_shadow_hand_is_a_mapping_of_the_unedited_wheel_model():
     # No markers were added: the model compiles to the wheel's own model.
     wheel = mujoco.MjModel.from_xml_path(str(config.model))
     assert (hand.mj.nsite, hand.mj.ngeom, hand.mj.nbody) == (wheel.nsite, wheel.ngeom, wheel.nbody)
-    # The same fingertips as a sphere fitted by hand to each pad through the
-    # mapping's keyword form.
+    # The keyword form of the same mapping gives the same fingertips (the fit
+    # itself is checked against the C engine's meshes in test_hand.py).
     mapping = {f: {"body": f"rh_{f}distal"} for f in hand.finger_names}
     again = hand_lib.load_hand(str(config.model), fingertips=mapping)
     np.testing.assert_allclose(np.asarray(again.tip_center), np.asarray(hand.tip_center))
@@ -174,7 +174,11 @@ def test_shadow_hand_is_a_mapping_of_the_unedited_wheel_model():
     ('model = "three_finger.urdf"\n', "fingertips"),
     ('model = "missing.urdf"\n[fingertips.a]\nlink = "x"\n', "model"),
     ('model = "three_finger.urdf"\n[fingertips.a]\nlink = "nope"\nradius = 0.01\n',
-     "fingertips.a.body"),
+     "fingertips.a.link"),
+    ('model = "three_finger.urdf"\n[fingertips.a]\nlink = "thumb_tip"\npos = [0, 0, 0]\n',
+     "fingertips.a.pos"),
+    ('model = "three_finger.urdf"\n[fingertips.a]\nlink = "thumb_tip"\nradius = 0.01\n'
+     'fit_depth = 0.01\n', "fingertips.a.fit_depth"),
     ('model = "three_finger.urdf"\n[fingertips.a]\nlink = "thumb_tip"\nradius = -1\n',
      "fingertips.a.radius"),
     ('model = "three_finger.urdf"\n[fingertips.a]\nlink = "thumb_tip"\nsite = "s"\n',
@@ -211,6 +215,22 @@ def test_fingertip_spec_reads_sites_and_links():
     assert (tip.element, tip.name, tip.radius, tip.pos) == ("body", "l", 0.01, (0.0, 0.0, 0.02))
     with pytest.raises(hand_config.HandConfigError, match="fingertips.a.pos"):
         hand_config.fingertip("a", {"site": "s", "pos": [0, 0, 0]})
+    assert hand_config.fingertip("a", {"link": "l"}).key == "link"
+
+
+def test_a_capsule_site_given_a_radius_keeps_its_distal_end(tmp_path):
+    """The capsule's contact end (+half-length along its z), the radius replaced."""
+    model = tmp_path / "capsule.xml"
+    model.write_text('<mujoco><worldbody><body name="b"><joint name="j" type="hinge"/>'
+                     '<geom size="0.01"/><site name="tip" type="capsule" size="0.006 0.02" '
+                     'pos="0 0 0.05"/></body></worldbody></mujoco>')
+    hand = hand_lib.load_hand(str(model), tau_max={"j": 1.0},
+                              fingertips={"a": {"site": "tip", "radius": 0.008}})
+    np.testing.assert_allclose(np.asarray(hand.tip_center)[0], [0, 0, 0.07], atol=1e-12)
+    assert float(hand.tip_radius[0]) == 0.008
+    own = hand_lib.load_hand(str(model), tau_max={"j": 1.0}, fingertips={"a": {"site": "tip"}})
+    np.testing.assert_allclose(np.asarray(own.tip_center)[0], [0, 0, 0.07], atol=1e-12)
+    assert float(own.tip_radius[0]) == pytest.approx(0.006)
 
 
 def test_hands_command_lists_what_each_hand_provides(urdf_hand, capsys):

@@ -86,7 +86,7 @@ def test_the_perception_bound_covers_the_true_contact_error(noise):
     assert np.all(np.asarray(bound)[unseen] > 0.01)
 
 
-def test_the_grasp_bound_and_its_gradient():
+def test_the_cloud_distance_gradient_matches_finite_differences():
     cloud = objects.from_point_cloud(sphere_view(6000, 0.001), noise=0.001, viewpoint=VIEWPOINT)
     point = jnp.asarray([0.01, 0.005, RADIUS + 0.003])
     gradient = jax.grad(objects.signed_distance, argnums=1)(cloud, point)
@@ -112,7 +112,7 @@ def test_candidates_sample_the_cloud_surface():
     ({"points": np.zeros((30, 2))}, "object.points"),
     ({"points": np.full((30, 3), np.nan)}, "object.points"),
     ({"points": np.zeros((5, 3))}, "object.points"),
-    ({"points": np.repeat(np.eye(3), 10, axis=0)}, "object.points"),
+    ({"points": np.repeat(np.eye(3), 30, axis=0)}, "object.points"),  # duplicates
     ({"noise": -1.0}, "object.noise"),
     ({"neighbours": 8}, "object.neighbours"),
     ({"normals": np.zeros((100, 3))}, "object.normals"),

@@ -270,13 +270,17 @@ def _urdf_efforts(path: Path) -> dict[str, float]:
     for joint in ET.parse(path).getroot().iter("joint"):
         limit = joint.find("limit")
         if limit is not None and limit.get("effort") and joint.get("name"):
-            efforts[joint.get("name")] = abs(float(limit.get("effort")))
+            try:
+                efforts[joint.get("name")] = abs(float(limit.get("effort")))
+            except ValueError:
+                raise HandError(f"{path.name}: joint {joint.get('name')!r} limit.effort",
+                                f"expected a number [N m], got {limit.get('effort')!r}") from None
     return efforts
 
 
 def _element_tip(model: mujoco.MjModel, tip: hand_config.FingertipSpec):
     """(finger, body id, centre in body frame, radius) of one mapped fingertip."""
-    field = f"fingertips.{tip.finger}.{tip.element}"
+    field = f"fingertips.{tip.finger}.{tip.key or tip.element}"
     kinds = {"body": mujoco.mjtObj.mjOBJ_BODY, "site": mujoco.mjtObj.mjOBJ_SITE,
              "geom": mujoco.mjtObj.mjOBJ_GEOM}
     index = mujoco.mj_name2id(model, kinds[tip.element], tip.name)
@@ -292,19 +296,20 @@ def _element_tip(model: mujoco.MjModel, tip: hand_config.FingertipSpec):
         return tip.finger, index, np.array(tip.pos or (0.0, 0.0, 0.0)), tip.radius
     item = model.site(index) if tip.element == "site" else model.geom(index)
     body = int(item.bodyid[0])
-    if tip.radius is not None:
-        return tip.finger, body, np.array(tip.pos or item.pos), tip.radius
-    center, radius = _shape_tip(item, field)
-    return tip.finger, body, center, radius
+    if tip.radius is not None and tip.pos is not None:
+        return tip.finger, body, np.array(tip.pos), tip.radius
+    center, radius = _shape_tip(item, field, any_shape=tip.radius is not None)
+    return tip.finger, body, center, radius if tip.radius is None else tip.radius
 
 
-def _shape_tip(item, field: str):
-    """(centre in body frame, radius) of a sphere, or of a capsule's distal end."""
+def _shape_tip(item, field: str, any_shape: bool = False):
+    """(centre in body frame, radius) of a sphere, or of a capsule's distal end;
+    with any_shape, another shape's centre (its radius is then given)."""
     shape = int(item.type[0])
-    if shape == mujoco.mjtGeom.mjGEOM_SPHERE:
-        offset = np.zeros(3)
-    elif shape == mujoco.mjtGeom.mjGEOM_CAPSULE:
+    if shape == mujoco.mjtGeom.mjGEOM_CAPSULE:
         offset = np.array([0.0, 0.0, item.size[1]])
+    elif shape == mujoco.mjtGeom.mjGEOM_SPHERE or any_shape:
+        offset = np.zeros(3)
     else:
         raise HandError(field, "expected a sphere or capsule geom/site (or give radius)")
     rot = np.zeros(9)

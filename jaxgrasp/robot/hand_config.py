@@ -25,11 +25,12 @@ index_j1 = 2.0
 ```
 
 Fingertip shapes (`FingertipSpec`): a sphere of `radius` at `pos` in the named
-body's frame; a site or geom that is a sphere, or a capsule whose contact
-surface is its distal hemisphere (the end at +half-length along its local z);
-or, for a body with no radius given, a sphere fitted to the distal `fit_depth`
-of its collision mesh along the body's +z (how the Shadow hand's pads are
-described). Errors name the field: "fingertips.thumb.link", "tau_max.j1".
+body's frame (pos default 0); a site or geom that is a sphere, or a capsule
+whose contact surface is its distal hemisphere (the end at +half-length
+along its local z), with its own radius, or `radius` (and `pos`) given in
+its place; or, for a body with no radius given, a sphere fitted to the
+distal `fit_depth` of its collision mesh along the body's +z (how the
+Shadow hand's pads are described). Errors name the field: "fingertips.thumb.link", "tau_max.j1".
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ class FingertipSpec:
     radius: float | None = None
     pos: tuple[float, float, float] | None = None
     fit_depth: float = DEFAULT_FIT_DEPTH
+    key: str = ""  # the key the mapping used ("link" for a URDF link), for messages
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,12 +118,16 @@ def fingertip(finger: str, entry) -> FingertipSpec:
         if not isinstance(values, (list, tuple)) or len(values) != 3:
             raise HandConfigError(f"{field}.pos", f"expected 3 numbers [m], got {values!r}")
         pos = tuple(_number(f"{field}.pos", v, positive=False) for v in values)
-    if element in ("site", "geom") and pos is not None and radius is None:
-        raise HandConfigError(f"{field}.pos", "a site or geom has its own position; give pos "
-                              "together with radius to override its shape")
+    if pos is not None and radius is None:
+        raise HandConfigError(f"{field}.pos", "give pos together with radius (without a "
+                              "radius, a body's sphere is fitted and a site or geom keeps "
+                              "its own shape and place)")
+    if "fit_depth" in entry and (radius is not None or element in ("site", "geom")):
+        raise HandConfigError(f"{field}.fit_depth", "only a body or link without a radius is "
+                              "fitted; drop fit_depth or radius")
     depth = _number(f"{field}.fit_depth", entry.get("fit_depth", DEFAULT_FIT_DEPTH))
     return FingertipSpec(finger=str(finger), element="body" if element == "link" else element,
-                         name=name, radius=radius, pos=pos, fit_depth=depth)
+                         name=name, radius=radius, pos=pos, fit_depth=depth, key=element)
 
 
 def _per_joint(field: str, values) -> dict[str, float]:

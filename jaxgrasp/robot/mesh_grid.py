@@ -16,17 +16,21 @@ disk under the mesh's hash):
   box, so it is found);
 - beyond the band, the nearest (by exact distance) of the FAR_CANDIDATES
   faces whose centroids are nearest (scipy's KD-tree): for points away from
-  the surface, such as fingertip centres a tip radius off it;
-- per face, the faces that share a vertex with it.
+  the surface, such as fingertip centres a tip radius off it (not exact
+  there: a face can be nearer than all of these);
+- per face, the faces the walk may step to: the three across its edges and,
+  around each corner, up to FAN_FACES faces of the vertex's fan (the whole
+  ring on regular meshes; a bounded, evenly spread part of it around a
+  vertex of high degree).
 
 A query (`nearest_face`, one point p, vmapped outside) takes the faces of
 the eight corners of p's cell (p clamped into the grid), keeps the one
 nearest p, then walks WALK_STEPS steps to a face of the current one's
-vertex ring nearer p while there is one. The caller then computes the closest point on that face
+(capped) vertex ring nearer p while there is one. The caller then computes
+the closest point on that face
 exactly, as the brute force does on its argmin: the point returned always
 lies on a real face, with that face's normal, pseudo-normals and curvature.
-Cost: 8 + m WALK_STEPS point-triangle tests (m: the ring's width, 3 x the
-largest vertex degree, 18-24 on regular meshes), whatever F.
+Cost: at most 8 + 24 WALK_STEPS = 392 point-triangle tests, whatever F.
 
 Error bound. Let d(p) be the distance to the mesh and d^(p) >= d(p) the
 distance to the face found. For a corner c of p's cell whose nearest face f_c
@@ -56,12 +60,12 @@ Array = Any
 
 MAX_CELLS = 160            # grid points along the longest side, at most (about)
 WALK_STEPS = 16            # greedy steps over vertex rings after the corner pick
+FAN_FACES = 7              # faces per corner's fan the walk may step to (the ring, capped)
 BAND_CELLS = math.sqrt(3)  # exact nearest faces within BAND_CELLS x h of the surface
 MARGIN_CELLS = 4           # the grid extends this many cells beyond the bounding box
 PAIRS_PER_CHUNK = 1 << 20  # face x grid-point pairs per call of the rasterising kernel
 FAR_CANDIDATES = 16        # faces by nearest centroid tested for each grid point beyond the band
 FAR_CHUNK = 1 << 16        # grid points per call of that test
-VERSION = 4                # of the pre-computation (part of the disk cache key)
 
 
 @pytree_dataclass
@@ -136,22 +140,33 @@ def _rasterise(tri: np.ndarray, origin: np.ndarray, spacing: float, shape, band:
     return keys
 
 
-def vertex_rings(faces: np.ndarray, num_vertices: int) -> np.ndarray:
-    """(F, m) int32: the faces that share a vertex with each face (itself
-    included; rows padded with the face itself)."""
+def edge_neighbours(faces: np.ndarray) -> np.ndarray:
+    """(F, 3) the face across each edge of each face (a closed mesh pairs them)."""
     faces = np.asarray(faces, dtype=np.int64)
-    count = len(faces)
+    edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    first, second = order[0::2], order[1::2]
+    across = np.empty(len(edges), dtype=np.int64)
+    across[first], across[second] = second // 3, first // 3
+    return across.reshape(-1, 3)
+
+
+def walk_neighbours(faces: np.ndarray, num_vertices: int) -> np.ndarray:
+    """(F, 3 + 3 FAN_FACES) int32: the three faces across each face's edges,
+    then, around each of its corners, up to FAN_FACES faces of that vertex's
+    fan spread evenly over it (all of it where the degree is FAN_FACES or
+    less), so that the ring is covered on regular meshes and the width stays
+    bounded however high a vertex's degree (a cylinder cap's centre)."""
+    faces = np.asarray(faces, dtype=np.int64)
     corner_vertex = faces.ravel()
     order = np.argsort(corner_vertex, kind="stable")
     start = np.searchsorted(corner_vertex[order], np.arange(num_vertices + 1))
     degree = np.diff(start)
-    width = int(degree.max())
-    slot = np.arange(width)
-    # (V, width): the faces around each vertex, padded with -1.
-    around = np.where(slot < degree[:, None], order[np.minimum(start[:-1, None] + slot,
-                                                               len(order) - 1)] // 3, -1)
-    ring = around[faces].reshape(count, 3 * width)
-    return np.where(ring < 0, np.arange(count)[:, None], ring).astype(np.int32)
+    # FAN_FACES picks per vertex, evenly over its fan (repeats where smaller).
+    picks = (np.arange(FAN_FACES)[None, :] * degree[:, None]) // FAN_FACES
+    fan = order[start[:-1, None] + picks] // 3  # (V, FAN_FACES)
+    rings = fan[faces].reshape(len(faces), 3 * FAN_FACES)
+    return np.concatenate([edge_neighbours(faces), rings], axis=1).astype(np.int32)
 
 
 @jax.jit
@@ -204,7 +219,7 @@ def build(vertices, faces, max_cells: int = MAX_CELLS) -> dict[str, np.ndarray]:
         points = origin + np.stack(np.unravel_index(far, shape), axis=1) * spacing
         nearest.ravel()[far] = _nearest_of_near_centroids(vertices[faces], points)
     return {"origin": origin, "spacing": np.asarray(spacing), "nearest": nearest,
-            "neighbours": vertex_rings(faces, len(vertices))}
+            "neighbours": walk_neighbours(faces, len(vertices))}
 
 
 def from_arrays(arrays: dict) -> NearestGrid:

@@ -45,8 +45,8 @@ faces and with positive volume; anything else raises `ObjectError`.
   floats per point and face: chunk large batches with
   `jax.lax.map(..., batch_size=...)`), or through a pre-computed grid of
   nearest faces (query "grid", the default from GRID_MIN_FACES faces on:
-  about 30 point-triangle tests per point whatever the face count, within
-  the error bound stated in `mesh_grid`). The closest point on a triangle is
+  at most 392 point-triangle tests per point whatever the face count,
+  within the error bound stated in `mesh_grid`). The closest point on a triangle is
   the projection onto its plane when that falls inside it, else the nearest
   of the three edge points (`triangles`).
 - Sign: from the angle-weighted pseudo-normal (Baerentzen & Aanaes, IEEE TVCG
@@ -70,6 +70,7 @@ from __future__ import annotations
 import enum
 import inspect
 import math
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -111,11 +112,11 @@ AREA_TOL = 1e-12
 VOLUME_TOL = 1e-9
 # Mesh queries: "exact" brute force, "grid" (mesh_grid), or "auto": the grid
 # from GRID_MIN_FACES faces on; the pre-computation of meshes of
-# CACHE_MIN_FACES faces or more is kept on disk (MESH_VERSION is its format).
+# CACHE_MIN_FACES faces or more is kept on disk (keyed by the mesh, the
+# precision and the source of the modules that compute it).
 QUERIES = ("auto", "exact", "grid")
 GRID_MIN_FACES = 10_000
 CACHE_MIN_FACES = 10_000
-MESH_VERSION = 1
 # Faces whose curvature is fitted at once (bounds the fit's memory).
 CURVATURE_CHUNK = 65_536
 # Sides of the convex prism that stands in for a cylinder in MJCF.
@@ -452,6 +453,13 @@ def _mesh_arrays(mesh: trimesh.Trimesh, label: str, grid: bool) -> dict[str, np.
     return arrays
 
 
+def _precomputation_source() -> str:
+    """What the pre-computed mesh arrays depend on besides the mesh: the source
+    of the modules that compute them (their constants included)."""
+    return "".join(inspect.getsource(module) for module in (
+        sys.modules[__name__], mesh_grid, quadric, triangles))
+
+
 def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>",
                  query: str = "auto") -> GraspObject:
     """An object from a trimesh mesh (metres, its frame = the object frame).
@@ -460,8 +468,9 @@ def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>",
     of `mesh_grid`: cost independent of the face count, within its stated
     error bound) or "auto" (the grid from GRID_MIN_FACES faces on). Meshes of
     CACHE_MIN_FACES faces or more keep their pre-computation on disk under a
-    hash of their vertices and faces (`runtime.array_cache`), so that a
-    second load skips it.
+    hash of their vertices and faces, the float precision and the source of
+    the modules that compute it (`runtime.array_cache`), so that a second
+    load skips it and a changed computation does not read stale arrays.
 
     Raises ObjectError (field "object.mesh") when the mesh is empty, has
     zero-area faces, is not watertight, is inconsistently or inward oriented,
@@ -479,8 +488,8 @@ def from_trimesh(mesh: trimesh.Trimesh, source: str = "<trimesh>",
 
     if len(mesh.faces) >= CACHE_MIN_FACES:
         key = array_cache.digest(np.asarray(mesh.vertices, dtype=float),
-                                 np.asarray(mesh.faces, dtype=np.int64), grid, MESH_VERSION,
-                                 mesh_grid.VERSION, mesh_grid.MAX_CELLS)
+                                 np.asarray(mesh.faces, dtype=np.int64), grid,
+                                 bool(jax.config.jax_enable_x64), _precomputation_source())
         arrays = array_cache.cached("meshes", key, compute)
     else:
         arrays = compute()

@@ -6,9 +6,10 @@ Pre-computation (`fit`, numpy and scipy's KD-tree, once per cloud; wrapped by
 fewer leave the fitted slope, and with it the contact error from a fingertip
 centre, several times noisier; tests/test_point_cloud.py):
 
-- a noisy cloud (noise sigma > 0) is first averaged in voxels of 2 sigma
-  (each average's noise sigma / sqrt(its count)), so that the neighbourhoods
-  span several noise widths however dense the scan;
+- a noisy cloud (noise sigma > 0) is first thinned by averaging it in voxels
+  of 2 sigma, so that the neighbourhoods span several noise widths however
+  dense the scan (the averages are not less noisy along the normal: voxels
+  cut the noise into layers; the fit's residual measures what remains);
 
 - each sample's k nearest neighbours and its local spacing s (the median
   distance to its six nearest);
@@ -32,8 +33,10 @@ WALK_NEIGHBOURS), then a Gaussian-weighted blend (width s_i) over i and its
 BLEND_NEIGHBOURS nearest j of their
 fitted height fields: each gives a signed distance (w - f(u, v)) /
 sqrt(1 + |grad f|^2) and a normal from p's coordinates (u, v, w) in its
-frame; d is their weighted mean, the normal the normalised weighted sum,
-the closest point p - d n. Exact on planes and quadrics.
+frame (a first-order distance to the height field, exact for a plane); d
+is their weighted mean, the normal the normalised weighted sum of the
+height fields' normals below p, the closest point p - d n (within 0.1 mm on
+an 8000-sample sphere of 40 mm, tests/test_point_cloud.py).
 
 The contact-position bound (`position_bound`), the P_max of (9)-(28) that
 perception implies for the surface point c found from a point p at distance
@@ -49,7 +52,7 @@ the sample nearest c:
 The last term makes contacts off the seen part of the object (a partial
 view's far side) as uncertain as they are far from any sample. (29) takes one
 P_max per grasp, as the paper does: a grasp's is the largest of its contacts'
-bounds (`grasp_position_bound`). tests/test_point_cloud.py measures how often
+bounds. tests/test_point_cloud.py measures how often
 the bound covers the true contact error on generated views.
 """
 
@@ -123,7 +126,11 @@ def _checked(points, normals, noise, neighbours, viewpoint):
                          f"got {neighbours!r}")
     if len(points) < neighbours + 1:
         raise CloudError("points", f"expected at least {neighbours + 1} points, got {len(points)}")
-    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
+    try:
+        noise = float(noise)
+    except (TypeError, ValueError):
+        noise = math.nan
+    if not (math.isfinite(noise) and noise >= 0):
         raise CloudError("noise", f"expected a non-negative number [m], got {noise!r}")
     if normals is not None:
         normals = np.asarray(normals, dtype=float)
@@ -166,10 +173,9 @@ def fit(points, normals=None, noise: float = 0.0, neighbours: int = DEFAULT_NEIG
     import scipy.spatial
 
     points, normals, noise, k, viewpoint = _checked(points, normals, noise, neighbours, viewpoint)
-    counts = np.ones(len(points))
     if noise > 0:
-        points, normals, viewpoint, counts = voxel_average(points, normals, viewpoint,
-                                                           VOXEL_NOISE * noise)
+        points, normals, viewpoint, _ = voxel_average(points, normals, viewpoint,
+                                                      VOXEL_NOISE * noise)
         if len(points) < k + 1:
             raise CloudError("points", f"expected at least {k + 1} voxels of {VOXEL_NOISE} x "
                              f"noise, got {len(points)}; the cloud is too small for its noise")
@@ -192,12 +198,16 @@ def fit(points, normals=None, noise: float = 0.0, neighbours: int = DEFAULT_NEIG
     design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
     residual = np.sqrt(np.sum((z - np.einsum("nkm,nm->nk", design, coefficients)) ** 2, axis=1)
                        / max(k + 1 - 6, 1))
-    sigma = np.maximum(noise / np.sqrt(counts), residual)
-    # The fit's covariance sigma^2 (D^T D)^-1: the standard deviations of the
-    # surface's offset g and slope (d, e) at the sample.
-    covariance = np.linalg.pinv(np.einsum("nki,nkj->nij", design, design))
+    sigma = np.maximum(noise, residual)
+    # The fit's covariance sigma^2 (D^T D)^-1, in coordinates scaled by the
+    # neighbourhood's span (as quadric.fit solves it, well conditioned): the
+    # standard deviations of the surface's offset g and slope (d, e).
+    span = np.max(np.abs(local[..., :2]), axis=(1, 2))
+    scaled = design / np.stack([span ** 2, span ** 2, span ** 2, span, span,
+                                np.ones_like(span)], axis=1)[:, None, :]
+    covariance = np.linalg.pinv(np.einsum("nki,nkj->nij", scaled, scaled))
     offset_std = sigma * np.sqrt(np.maximum(covariance[:, 5, 5], 0.0))
-    angle_std = sigma * np.sqrt(np.maximum(covariance[:, 3, 3] + covariance[:, 4, 4], 0.0))
+    angle_std = sigma / span * np.sqrt(np.maximum(covariance[:, 3, 3] + covariance[:, 4, 4], 0.0))
     a, b, c, d, e, g = coefficients.T
     on_surface = points + g[:, None] * normals
     tilted = quadric.unit(normals - d[:, None] * frames[:, 0] - e[:, None] * frames[:, 1])
@@ -252,7 +262,7 @@ def nearest_sample(cloud: CloudData, p):
 
 def _height_field(cloud: CloudData, j, p):
     """Sample j's fit seen from p: (signed distance estimate, outward unit normal
-    at the foot point) from the height field's value and slope."""
+    of the height field at p's (u, v)) from its value and slope there."""
     u, v, w = cloud.frames[j] @ (p - cloud.origins[j])
     a, b, c, d, e, g = cloud.coefficients[j]
     slope_u, slope_v = 2.0 * a * u + b * v + d, b * u + 2.0 * c * v + e
