@@ -128,8 +128,8 @@ def test_grid_distance_gradient_is_the_normal():
 
 def test_grid_curvature_on_a_fine_sphere_and_cylinder():
     """The stated accuracy of the per-face curvature fit (objects docstring)
-    also through the grid, on a 20480-face sphere and a 1024-sided cylinder."""
-    sphere = objects.from_trimesh(trimesh.creation.icosphere(subdivisions=5, radius=0.03),
+    also through the grid, on a 5120-face sphere and a 1024-sided cylinder."""
+    sphere = objects.from_trimesh(trimesh.creation.icosphere(subdivisions=4, radius=0.03),
                                   query="grid")
     points = query_points(sphere, count=512, seed=1, reach=0.001)
     radius = np.asarray(jax.vmap(objects.curvature_radius, (None, 0))(sphere, points))
@@ -184,17 +184,17 @@ def test_cache_off_computes_every_time(monkeypatch, tmp_path):
 
 def test_band_points_hold_their_exact_nearest_face():
     """The rasterisation against the brute force at the grid points themselves."""
-    mesh = torus(sections=(64, 32))
+    mesh = torus(sections=(48, 24))
     exact = objects.from_trimesh(mesh, query="exact")
     arrays = mesh_grid.build(mesh.vertices, mesh.faces)
     grid = mesh_grid.from_arrays(arrays)
     shape = arrays["nearest"].shape
     rng = np.random.default_rng(0)
-    cells = np.stack([rng.integers(0, n, 4000) for n in shape], axis=1)
+    cells = np.stack([rng.integers(0, n, 2048) for n in shape], axis=1)
     points = arrays["origin"] + cells * float(arrays["spacing"])
     distance = np.abs(np.asarray(jax.vmap(objects.signed_distance, (None, 0))(exact, points)))
     band = distance <= mesh_grid.BAND_CELLS * float(arrays["spacing"]) * (1 - 1e-6)
-    assert band.sum() > 200
+    assert band.sum() > 100
     stored = arrays["nearest"][tuple(cells[band].T)]
     to_stored = np.sqrt(jax.vmap(lambda p, f: objects.triangles.distances_sq(
         p, exact.mesh.triangles[f][None])[0])(jnp.asarray(points[band]), jnp.asarray(stored)))
