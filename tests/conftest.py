@@ -144,7 +144,7 @@ def _free_compiled_programs():
 # module also runs alone.)
 LONGEST_FIRST = (
     "test_solver_accuracy_pdhg_float64.py", "test_solver_accuracy_pdhg_float32.py",
-    "test_gradients.py", "test_search.py", "test_hand.py", "test_devices.py",
+    "test_gradients.py", "test_search.py", "test_hand.py", "test_devices.py", "test_launch.py",
     "test_contacts.py", "test_lp_solvers.py", "test_program.py", "test_rank.py", "test_cli.py",
     "test_dense.py", "test_family.py", "test_solver_accuracy.py", "test_hostile_input.py",
     "test_quality.py", "test_outcome.py", "test_mesh_grid.py",

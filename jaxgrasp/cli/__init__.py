@@ -21,6 +21,9 @@
   jaxgrasp simulate (--q Q | --keyframe K) [--trials N] [--engine mjx|c] [--check-c N] --out DIR
                                            the paper's Fig. 7 in MJX: outcome groups A-D of the
                                            proposed (29) and conventional (6) inputs
+  jaxgrasp launch --coordinator HOST:PORT --num-processes N --process-id P SWEEP ...
+                                           one of N processes of a sweep (ids from SLURM under
+                                           srun); the processes share the --out folder
 
 fig6, candidates, rank and search are resumable sweeps: --config FILE (TOML or YAML)
 gives their options, --chunk-size the work per chunk, --quiet silences the
@@ -33,7 +36,8 @@ runs; JAXGRASP_CACHE=DIR moves the cache, JAXGRASP_CACHE=off disables it.
 Exit status: 0 when every case was read and solved (whatever its grasp status),
 1 when some case had bad input (each gets its own error line or record),
 2 for a bad command line (including a hand, object, finger or posture it names
-that cannot be used; the message names the option).
+that cannot be used; the message names the option), 3 when `launch` could not
+start (a peer that did not come within --timeout, a mismatch between processes).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ import sys
 from jaxgrasp.cli.cases import cmd_capacity, cmd_solve
 from jaxgrasp.cli.common import _enable_x64, _grasp_options, _posture_options
 from jaxgrasp.cli.hands import cmd_case, cmd_hands, cmd_simulate, cmd_table2
+from jaxgrasp.cli.launch import add_parser as _add_launch
 from jaxgrasp.cli.sweeps import (_run_options, _sampling_options, _simulate_options,
                                  cmd_candidates, cmd_fig6, cmd_rank, cmd_search, default_out)
 
@@ -157,10 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
                  "manifest and chunks; default: runs/fig6-HASH, HASH the first 8 hex digits "
                  "of the options' hash, so that other options never share a folder)")
     p.set_defaults(func=cmd_fig6, parser=p)
+    _add_launch(sub)
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv=None, *, before_run=None) -> int:
+    """The command line `argv` (default sys.argv[1:]) -> exit status.
+
+    before_run(args): called once the options are resolved, just before the
+    command runs (`launch` starts jax.distributed there); a non-zero return is
+    the exit status and the command does not run."""
     from jaxgrasp.io import config
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -181,6 +192,8 @@ def main(argv=None) -> int:
     from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # $JAXGRASP_CACHE, else ~/.cache/jaxgrasp (programs.py)
+    if before_run is not None and (status := before_run(args)):
+        return status
     return args.func(args)
 
 

@@ -104,9 +104,13 @@ def _simulated_line(simulated: dict) -> str:
             f"fraction lifted (A+B) {'n/a' if lifted is None else f'{lifted:.2f}'}")
 
 
-def _sweep(args, items, work, label: str, results_name: str):
-    """Run `work` over `items` resumably in args.out (sweep.run); saves config.toml."""
+def _sweep(args, items, work, label: str, results_name: str, finish) -> int:
+    """Run `work` over `items` resumably in args.out (sweep.run), with
+    finish(run) -> exit status run by the process that writes the results;
+    saves config.toml. The exit status: finish's, else 0."""
     from pathlib import Path
+
+    import jax
 
     from jaxgrasp.io import config as config_lib
     from jaxgrasp.io import sweep
@@ -115,28 +119,36 @@ def _sweep(args, items, work, label: str, results_name: str):
     out.mkdir(parents=True, exist_ok=True)
     resolved = config_lib.resolved(args.parser, args, args.command)
     if args.restart:
+        if jax.process_count() > 1:
+            raise UsageError(f"{_opt(args, 'restart')}: {RESTART_WITH_PEERS}")
         sweep.discard(out, (results_name,))
     hashed = sweep_config(resolved)
     try:
         run = sweep.run(hashed, items, work, out, args.chunk_size, quiet=args.quiet,
-                        label=label, results_name=results_name)
+                        label=label, results_name=results_name, finish=finish)
     except sweep.SweepError as e:
         raise UsageError(f"{_opt(args, 'out')}: {e}") from None
-    (out / "config.toml").write_text(config_lib.dumps_toml(resolved))
-    resumed = run.num_chunks - run.computed_now
-    if resumed and run.computed_now < run.num_chunks:
-        print(f"resumed {out}: {resumed} of {run.num_chunks} chunks were already done",
+    sweep.atomic_write(out / "config.toml", config_lib.dumps_toml(resolved))
+    if run.resumed:
+        share = "" if run.assigned == run.num_chunks else "this process's "
+        print(f"resumed {out}: {run.resumed} of {share}{run.assigned} chunks were already done",
               file=sys.stderr)
     if not run.complete:
         print(f"{run.done} of {run.num_chunks} chunks done in {out}; the process that finishes "
               "the last one writes the results", file=sys.stderr)
-    return run
+    elif run.rows is None:
+        print(f"every chunk is done in {out}; process {run.writer} is writing the results",
+              file=sys.stderr)
+    return 0 if run.finished is None else run.finished
+
+
+RESTART_WITH_PEERS = ("with several processes one process would discard chunks that another "
+                      "has already written; delete the folder (or use a new --out) before "
+                      "the launch")
 
 
 @_usage_errors
 def cmd_candidates(args) -> int:
-    from collections import Counter
-
     from jaxgrasp.planning import candidates
 
     hand, obj, fingers = _hand_object_fingers(args)
@@ -150,9 +162,13 @@ def cmd_candidates(args) -> int:
         return candidates.evaluate(hand, obj, sampled, settings, indices=indices,
                                    solver=solver).records(hand)
 
-    run = _sweep(args, list(range(args.n)), work, "candidates", "candidates.jsonl")
-    if not run.complete:
-        return 0
+    return _sweep(args, list(range(args.n)), work, "candidates", "candidates.jsonl",
+                  lambda run: _report_candidates(args, hand, fingers, sampled, run))
+
+
+def _report_candidates(args, hand, fingers, sampled, run) -> int:
+    from collections import Counter
+
     counts = Counter(r["status"] for r in run.rows)
     solved = sorted((r["rho"], r["index"]) for r in run.rows if r["rho"] is not None)
     print(f"{args.n} candidates for {hand.name} fingers "
@@ -180,26 +196,23 @@ def cmd_fig6(args) -> int:
     _positive(args, "chunk_size")
     solver = _solver(args.solver, _opt(args, "solver"))
     items = fig6.points(fig6.MODELS, p_max, args.cm_max, args.cm_points)
-    run = _sweep(args, items, lambda chunk: fig6.solve_points(chunk, solver), "LPs",
-                 "points.jsonl")
-    if not run.complete:
+
+    def finish(run):
+        result = fig6.from_rows(run.rows, {"solve (all chunks)": sum(run.seconds)})
+        tolerated = fig6.tolerated_p_max(2.0, "fpc", solver=solver)
+        found = fig6.claims(result, tolerated)
+        paths = fig6.write(result, found, args.out, tolerated)
+        print(fig6.format_summary(result, found))
+        print("wrote " + ", ".join(str(p) for p in paths.values()))
         return 0
-    result = fig6.from_rows(run.rows, {"solve (all chunks)": sum(run.seconds)})
-    tolerated = fig6.tolerated_p_max(2.0, "fpc", solver=solver)
-    found = fig6.claims(result, tolerated)
-    paths = fig6.write(result, found, args.out, tolerated)
-    print(fig6.format_summary(result, found))
-    print("wrote " + ", ".join(str(p) for p in paths.values()))
-    return 0
+
+    return _sweep(args, items, lambda chunk: fig6.solve_points(chunk, solver), "LPs",
+                  "points.jsonl", finish)
 
 
 @_usage_errors
 def cmd_rank(args) -> int:
-    from pathlib import Path
-
     from jaxgrasp.planning import candidates, rank
-    from jaxgrasp.paper.plot import ranking_png
-    from jaxgrasp.io.sweep import atomic_write
 
     hand, obj, fingers, settings, solver, sampled = _sampled_candidates(
         args, "rank (which solves (6) beside it)", "top")
@@ -208,9 +221,19 @@ def cmd_rank(args) -> int:
         result = candidates.evaluate(hand, obj, sampled, settings, indices=indices, solver=solver)
         return rank.score(result, hand, settings, solver, args.metrics)
 
-    run = _sweep(args, list(range(args.n)), work, "candidates", "scores.jsonl")
-    if not run.complete:
-        return 0
+    return _sweep(args, list(range(args.n)), work, "candidates", "scores.jsonl",
+                  lambda run: _write_rank(args, hand, obj, fingers, settings, sampled, run))
+
+
+def _write_rank(args, hand, obj, fingers, settings, sampled, run) -> int:
+    """rank's products from the complete run: rank.jsonl, rank_summary.json,
+    rank.png (and the --simulate check), and its table on stdout."""
+    from pathlib import Path
+
+    from jaxgrasp.planning import rank
+    from jaxgrasp.paper.plot import ranking_png
+    from jaxgrasp.io.sweep import atomic_write
+
     ranking = rank.from_records(run.rows)
     found = rank.agreement(ranking, args.top)
     out = Path(args.out)
@@ -258,11 +281,7 @@ def cmd_rank(args) -> int:
 
 @_usage_errors
 def cmd_search(args) -> int:
-    from pathlib import Path
-
     from jaxgrasp.planning import search
-    from jaxgrasp.paper.plot import search_png
-    from jaxgrasp.io.sweep import atomic_write
 
     if args.simulate and args.optimise_pose:
         raise UsageError(f"{_opt(args, 'simulate')}: the simulated scene holds the object at "
@@ -283,9 +302,19 @@ def cmd_search(args) -> int:
         return search.search_candidates(hand, obj, sampled, settings, search_settings,
                                         indices=indices, solver=solver)
 
-    run = _sweep(args, list(range(args.n)), work, "candidates", "search.jsonl")
-    if not run.complete:
-        return 0
+    return _sweep(args, list(range(args.n)), work, "candidates", "search.jsonl",
+                  lambda run: _write_search(args, hand, obj, fingers, settings, sampled, run))
+
+
+def _write_search(args, hand, obj, fingers, settings, sampled, run) -> int:
+    """search's products from the complete run: search_summary.json, search.png
+    (search.jsonl again with the --simulate check), and its summary on stdout."""
+    from pathlib import Path
+
+    from jaxgrasp.planning import search
+    from jaxgrasp.paper.plot import search_png
+    from jaxgrasp.io.sweep import atomic_write
+
     out = Path(args.out)
     summary = search.summarise(run.rows, {"sample": sampled.seconds,
                                           "search (all chunks)": sum(run.seconds)})

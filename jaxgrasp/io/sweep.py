@@ -20,12 +20,18 @@ chunk_size)`:
   * when every chunk is done, out_dir/<results_name> is the chunks in order
     (atomically) and `run` returns a `Run` with the rows.
 
-Multi-host: with `process_index` / `process_count` (default
-jax.process_index() / jax.process_count() after jax.distributed.initialize),
-process p runs the chunks with index % count == p on a shared folder; the
-process that sees the last chunk done assembles the results. The per-chunk
-records (not the manifest's `done` table, which each process rewrites from
-them) are the truth, so concurrent processes never lose each other's work.
+Several processes (`jaxgrasp launch`, docs/sweeps.md): with `process_index` /
+`process_count` (default jax.process_index() / jax.process_count(), which
+`jax.distributed.initialize` sets), process p runs the chunks with
+index % count == p on a shared folder. The per-chunk records (not the
+manifest's `done` table, which each process rewrites from them) are the
+truth, so concurrent processes never lose each other's work. A process that
+finds every chunk done when its own are finished takes the folder's results
+lock (`io.lock`: exclusive create, stale-lock rule) and, holding it, writes the
+results and runs `finish(run)` (the command's products); one that finds the
+lock held by a live process leaves the writing to it (`Run.writer` says who
+wrote). Every file is written whole by atomic rename under a name unique to
+the host and process, so readers never see a part-written file.
 """
 
 from __future__ import annotations
@@ -34,9 +40,12 @@ import dataclasses
 import hashlib
 import json
 import os
+import socket
 import time
+import uuid
 from pathlib import Path
 
+from jaxgrasp.io import lock as lock_lib
 from jaxgrasp.io import progress as progress_lib
 
 
@@ -67,7 +76,8 @@ def code_fingerprint(package_dir: Path | None = None) -> str:
 def atomic_write(path: Path, text: str) -> None:
     """Write `text` to `path` so that readers see the old file or the whole new one."""
     path = Path(path)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f"{path.name}.{socket.gethostname()}.{os.getpid()}."
+                         f"{uuid.uuid4().hex[:8]}.tmp")
     with open(tmp, "w") as f:
         f.write(text)
         f.flush()
@@ -89,9 +99,14 @@ def _sha256(path: Path) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """A run's state: `complete` when every chunk is done; then `rows` holds every
-    item's row in item order and `path` the results file. `seconds`: the work
-    time of each chunk (as recorded when it ran, over any number of sessions)."""
+    """A run's state: `complete` when every chunk is done. `rows` holds every
+    item's row in item order and `path` the results file when this process
+    wrote them; `writer` names the process (host:pid) that wrote or is writing
+    them, None while chunks are missing; `finished` is what `finish` returned.
+    `seconds`: the work time of each chunk (as recorded when it ran, over any
+    number of sessions). `assigned`: the chunks this process is given (all of
+    them for one process), `resumed` how many of those were done before it
+    started."""
 
     out_dir: Path
     num_chunks: int
@@ -100,6 +115,10 @@ class Run:
     seconds: list
     rows: list | None
     path: Path | None
+    writer: str | None = None
+    finished: object = None
+    assigned: int = 0
+    resumed: int = 0
 
     @property
     def complete(self) -> bool:
@@ -155,8 +174,12 @@ def discard(out_dir, results_names=("results.jsonl",)) -> None:
 
 def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: bool = True,
         label: str = "items", results_name: str = "results.jsonl",
-        process_index: int | None = None, process_count: int | None = None) -> Run:
-    """Run `work` over `items` in chunks, resumably (see the module docstring)."""
+        process_index: int | None = None, process_count: int | None = None,
+        finish=None) -> Run:
+    """Run `work` over `items` in chunks, resumably (see the module docstring).
+
+    finish(run): called with the complete Run by the one process that writes the
+    results, while it holds the results lock (the command's products)."""
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise SweepError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
     if process_index is None or process_count is None:
@@ -171,6 +194,7 @@ def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: boo
     mine = [i for i in range(len(chunks)) if i % process_count == process_index]
     todo = [i for i in mine if i not in records]
     computed = 0
+    mine_counts = {"assigned": len(mine), "resumed": len(mine) - len(todo)}
     with progress_lib.bar(sum(len(chunks[i]) for i in mine), label, quiet,
                           initial=sum(len(chunks[i]) for i in mine if i in records)) as bar:
         for index in todo:
@@ -191,10 +215,21 @@ def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: boo
     records = {i: r for i in range(len(chunks)) if (r := _done(out_dir, i)) is not None}
     seconds = [records[i]["seconds"] if i in records else None for i in range(len(chunks))]
     if len(records) < len(chunks):
-        return Run(out_dir, len(chunks), len(records), computed, seconds, None, None)
-    _refresh_manifest(out_dir, manifest, records)
-    text = "".join(chunk_path(out_dir, i).read_text() for i in range(len(chunks)))
-    results = out_dir / results_name
-    atomic_write(results, text)
-    rows = [json.loads(line) for line in text.splitlines()]
-    return Run(out_dir, len(chunks), len(chunks), computed, seconds, rows, results)
+        return Run(out_dir, len(chunks), len(records), computed, seconds, None, None,
+                   **mine_counts)
+    with lock_lib.held(out_dir / "chunks" / "results.lock") as claim:
+        if not claim.held:
+            return Run(out_dir, len(chunks), len(records), computed, seconds, None, None,
+                       writer=claim.describe(), **mine_counts)
+        _refresh_manifest(out_dir, manifest, records)
+        text = "".join(chunk_path(out_dir, i).read_text() for i in range(len(chunks)))
+        results = out_dir / results_name
+        atomic_write(results, text)
+        for stray in (out_dir / "chunks").glob("*.tmp"):  # left by a killed process
+            stray.unlink(missing_ok=True)
+        rows = [json.loads(line) for line in text.splitlines()]
+        run = Run(out_dir, len(chunks), len(chunks), computed, seconds, rows, results,
+                  writer=claim.describe(), **mine_counts)
+        if finish is not None:
+            run = dataclasses.replace(run, finished=finish(run))
+        return run

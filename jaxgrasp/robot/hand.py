@@ -50,6 +50,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 from jaxgrasp import data
 from jaxgrasp.core.types import pytree_dataclass, static_field
 from jaxgrasp.robot import hand_config
+from jaxgrasp.runtime.devices import local_device
 
 FINGERTIP_PREFIX = "fingertip"
 SHIPPED_HANDS_DIR = data.path("hands")
@@ -379,12 +380,12 @@ def _kinematics_model(mj: mujoco.MjModel) -> mjx.Model:
     pairs it cannot collide (a URDF's cylinders against boxes); kinematics do
     not collide, so such a model goes to MJX with its collisions switched off."""
     try:
-        return mjx.put_model(mj)
+        return mjx.put_model(mj, device=local_device())
     except NotImplementedError:
         quiet = copy.copy(mj)
         quiet.geom_contype[:] = 0
         quiet.geom_conaffinity[:] = 0
-        return mjx.put_model(quiet)
+        return mjx.put_model(quiet, device=local_device())
 
 
 def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None,
@@ -455,7 +456,8 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
 
 def kinematics(hand: Hand, q) -> mjx.Data:
     """MJX forward kinematics and subtree centres of mass (what `mjx.jac` needs)."""
-    data = mjx.make_data(hand.model).replace(qpos=jnp.asarray(q, dtype=hand.model.body_pos.dtype))
+    data = mjx.make_data(hand.model, device=local_device())
+    data = data.replace(qpos=jnp.asarray(q, dtype=hand.model.body_pos.dtype))
     data = mjx.kinematics(hand.model, data)
     return mjx.com_pos(hand.model, data)
 

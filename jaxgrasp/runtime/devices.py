@@ -14,8 +14,8 @@ forces 4 CPU devices and checks this).
   ... jitted, vmapped work ...
   out = unpad(out, n)
 
-Multi-host runs (jax.distributed) split chunks between processes, each of
-which shards its own chunks over its local devices (docs/sweeps.md).
+Multi-process runs (`jaxgrasp launch`, runtime/distributed.py) split chunks
+between processes, each of which shards its own chunks over its local devices.
 """
 
 from __future__ import annotations
@@ -33,6 +33,13 @@ def batch_mesh(devices=None) -> Mesh | None:
     if len(devices) <= 1:
         return None
     return Mesh(np.asarray(devices), (AXIS,))
+
+
+def local_device():
+    """This process's first device: where MJX must put models and data. (MJX's
+    put_model and make_data default to jax.devices()[0], which in a
+    multi-process run is process 0's device, unreachable from the others.)"""
+    return jax.local_devices()[0]
 
 
 def multiple(mesh: Mesh | None) -> int:

@@ -73,6 +73,7 @@ import numpy as np
 
 from jaxgrasp.core.settings import TABLE2
 from jaxgrasp.robot import objects
+from jaxgrasp.runtime.devices import local_device
 
 GRAVITY = 9.81
 TILT_DEG = 5.0
@@ -535,7 +536,7 @@ def _mjx_model(scene: Scene):
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*coplanar face with more than")
-        return mjx.put_model(scene.model)
+        return mjx.put_model(scene.model, device=local_device())
 
 
 def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset, fields):
@@ -547,7 +548,7 @@ def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset,
 
     body = scene.object_body
     mx = mx.replace(**fields)  # this trial's object (trial_model)
-    data = mjx.make_data(mx)
+    data = mjx.make_data(mx, device=local_device())
     qpos = data.qpos.at[scene.joint_qpos].set(q_start)
     qpos = qpos.at[scene.object_qpos:scene.object_qpos + 3].add(offset)
     data = mjx.forward(mx, data.replace(qpos=qpos))
