@@ -96,7 +96,7 @@ def hand_summary(name) -> dict:
     from jaxgrasp.robot import hand as hand_lib
 
     hand = hand_lib.load_hand(name)
-    config = hand_lib._config_from(name)
+    config = hand_lib.config_for(name)
     try:
         hand_lib.mjcf_text(name)
         scenes = True

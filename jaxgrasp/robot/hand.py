@@ -48,6 +48,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 from jaxgrasp import data
+from jaxgrasp.core.errors import FieldError
 from jaxgrasp.core.types import pytree_dataclass, static_field
 from jaxgrasp.robot import hand_config
 from jaxgrasp.runtime.devices import local_device
@@ -56,12 +57,8 @@ FINGERTIP_PREFIX = "fingertip"
 SHIPPED_HANDS_DIR = data.path("hands")
 
 
-class HandError(ValueError):
+class HandError(FieldError):
     """A hand that cannot be used; names the field (or file) and what was expected."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
 
 
 @pytree_dataclass
@@ -217,14 +214,14 @@ def mjcf_text(source) -> str:
                             f"scene from (its meshes are files beside it); hands with one: "
                             f"{sorted(MJCF_FILES)} or an MJCF path")
         return MJCF_FILES[source].read_text()
-    config = _config_from(source)
+    config = config_for(source)
     if _is_urdf(config.model):
         raise HandError("hand", f"{str(config.model)!r} is a URDF; simulated scenes are built "
                         "from MJCF (convert it with MuJoCo's compile tool)")
     return config.model.read_text()
 
 
-def _config_from(source) -> hand_config.HandConfig:
+def config_for(source) -> hand_config.HandConfig:
     """The HandConfig of a registry name, a hand description file (TOML / YAML)
     or a model file (MJCF / URDF, fingertips by the naming convention)."""
     if isinstance(source, hand_config.HandConfig):
@@ -239,7 +236,7 @@ def _config_from(source) -> hand_config.HandConfig:
         try:
             return hand_config.read(path)
         except hand_config.HandConfigError as error:
-            raise HandError(f"{path.name}: {error.field}", str(error).split(": ", 1)[1]) \
+            raise HandError(f"{path.name}: {error.field}", error.message) \
                 from error
     return hand_config.HandConfig(model=path, name=path.stem, fingertips=())
 
@@ -400,12 +397,12 @@ def load_hand(source, tau_max: dict | None = None, stiffness: dict | None = None
     effort limits, in that order of precedence. Every joint must be a hinge or
     slide (nq == nv) and end with a finite, positive torque limit.
     """
-    config = _config_from(source)
+    config = config_for(source)
     if fingertips is not None:
         try:
             config = dataclasses.replace(config, fingertips=hand_config.fingertips(fingertips))
         except hand_config.HandConfigError as error:
-            raise HandError(error.field, str(error).split(": ", 1)[1]) from error
+            raise HandError(error.field, error.message) from error
     name, spec = config.name, _spec_from(config)
     try:
         mj = spec.compile()

@@ -40,6 +40,8 @@ import math
 import tomllib
 from pathlib import Path
 
+from jaxgrasp.core.errors import FieldError
+
 ELEMENTS = ("body", "link", "site", "geom")
 FINGERTIP_KEYS = (*ELEMENTS, "radius", "pos", "fit_depth")
 CONFIG_KEYS = ("model", "name", "fingertips", "tau_max", "stiffness")
@@ -47,12 +49,8 @@ CONFIG_SUFFIXES = (".toml", ".yaml", ".yml")
 DEFAULT_FIT_DEPTH = 0.008  # [m] distal depth of a collision mesh a fitted sphere uses
 
 
-class HandConfigError(ValueError):
+class HandConfigError(FieldError):
     """A hand description that cannot be used; `field` names the entry."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
 
 
 @dataclasses.dataclass(frozen=True)

@@ -83,6 +83,7 @@ import scipy.sparse
 import trimesh
 
 from jaxgrasp import data
+from jaxgrasp.core.errors import FieldError
 from jaxgrasp.core.types import pytree_dataclass, static_field
 from jaxgrasp.robot import mesh_grid, point_cloud, quadric, triangles
 from jaxgrasp.runtime import array_cache
@@ -124,17 +125,12 @@ PRISM_SECTIONS = 64
 DEFAULT_DENSITY = 1000.0  # [kg/m^3]
 
 
-class ObjectError(ValueError):
+class ObjectError(FieldError):
     """An object spec, dimension or mesh that cannot be used.
 
     `field` names what is wrong ("object.r", "object.mesh", ...); str() reads
     "<field>: <message>", the message saying what was expected.
     """
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 class ObjectKind(str, enum.Enum):
@@ -521,7 +517,7 @@ def from_point_cloud(points, normals=None, noise: float = 0.0,
     try:
         arrays = point_cloud.fit(points, normals, noise, neighbours, viewpoint)
     except point_cloud.CloudError as error:
-        raise ObjectError(f"object.{error.field}", str(error).split(": ", 1)[1]) from error
+        raise ObjectError(f"object.{error.field}", error.message) from error
     return GraspObject(kind=ObjectKind.CLOUD, dims=jnp.zeros(0),
                        cloud=point_cloud.from_arrays(arrays))
 

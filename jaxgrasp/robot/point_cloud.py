@@ -65,6 +65,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.core.errors import FieldError
 from jaxgrasp.core.types import pytree_dataclass
 from jaxgrasp.robot import mesh_grid, quadric
 
@@ -78,12 +79,8 @@ VOXEL_NOISE = 2.0        # noisy clouds are averaged in voxels of this many nois
 BOUND_SIGMAS = 3.0       # the fit's terms of the bound, in standard deviations
 
 
-class CloudError(ValueError):
+class CloudError(FieldError):
     """Point-cloud input that cannot be used; `field` names it."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
 
 
 @pytree_dataclass
