@@ -117,15 +117,14 @@ def test_table2_prints_ours_beside_papers(capsys):
         assert column["ours"]["rho"] == pytest.approx(column["paper"]["rho"], rel=0.05)
 
 
-@pytest.mark.parametrize("solver", ["pdhg", "ipm"])
-def test_batched_solvers_match_highs_on_mixed_jsonl(tmp_path, capsys, solver):
+def test_batched_solver_matches_highs_on_mixed_jsonl(tmp_path, capsys, solver="ipm"):
     from conftest import random_problem
     from jaxgrasp.io.case import problem_to_case
 
     lines = (CASES / "table2_all.jsonl").read_text().splitlines()
-    # Three families (FPC and soft with 3 contacts, FPC with 4), each of the
-    # batched solvers' compilations a minute on a CPU; the solvers' accuracy on
-    # every contact count is tests/solver_accuracy.py's.
+    # Three families (FPC and soft with 3 contacts, FPC with 4) through the
+    # command's family batching, with the batched IPM; every batched solver's
+    # accuracy (PDHG's too) on every contact count is tests/solver_accuracy.py's.
     for seed, (model, nc) in enumerate([("fpc", 4), ("fpc", 3), ("soft", 3), ("fpc", 4)]):
         case = problem_to_case(random_problem(seed, model=model, num_contacts=nc, load=2.0 + seed))
         lines.append(json.dumps(case))

@@ -92,7 +92,8 @@ def test_interrupted_fig6_command_resumes_to_the_uninterrupted_result(tmp_path, 
     from jaxgrasp.paper import fig6
     from jaxgrasp.cli import main
 
-    argv = ["fig6", "--p-max", "0,3", "--cm-max", "10", "--cm-points", "3", "--chunk-size", "2"]
+    argv = ["fig6", "--solver", "highs", "--p-max", "0,3", "--cm-max", "10", "--cm-points", "3",
+            "--chunk-size", "2"]
     assert main([*argv, "--out", str(tmp_path / "whole")]) == 0
     solve_points, calls = fig6.solve_points, []
 
