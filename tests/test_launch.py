@@ -71,10 +71,11 @@ def without_timing(value):
 
 
 def folder_contents(folder: Path) -> dict:
-    """Every file's bytes, JSON files without their timing fields."""
+    """Every file's bytes, JSON files without their timing fields; the released
+    results lock (who wrote the results, and when) is left out."""
     contents = {}
     for path in sorted(folder.rglob("*")):
-        if path.is_file():
+        if path.is_file() and not path.name.startswith("results.lock."):
             key = path.relative_to(folder).as_posix()
             contents[key] = (without_timing(json.loads(path.read_text()))
                              if path.suffix == ".json" else path.read_bytes())
@@ -123,9 +124,11 @@ def test_a_killed_process_resumes_to_the_same_result(reference, tmp_path):
         assert code == 0, err[-3000:]
     assert f"32 of this process's 32 chunks were already done" in rerun[0][2]
     assert "of this process's 31 chunks were already done" in rerun[1][2]
-    chunk_files = sorted(p.name for p in (out / "chunks").iterdir())
+    chunk_files = sorted(p.name for p in (out / "chunks").iterdir()
+                         if not p.name.startswith("results.lock."))
     assert chunk_files == sorted([f"{i:05d}.jsonl" for i in range(CHUNKS)]
                                  + [f"{i:05d}.done.json" for i in range(CHUNKS)])
+    assert len(list((out / "chunks").glob("results.lock.*"))) == 1  # the last writer's, released
     assert folder_contents(out) == reference
 
 
@@ -141,50 +144,85 @@ def test_a_peer_that_never_comes_fails_within_the_timeout(tmp_path):
     assert time.monotonic() - start < 60  # two start-ups and two 3-s timeouts
 
 
-def test_bad_launch_command_lines_exit_2_before_waiting(tmp_path):
+def test_bad_launch_command_lines_exit_2_before_waiting(tmp_path, capsys):
     from jaxgrasp.cli import main
 
     start = time.monotonic()
     port = free_port()
     base = ["launch", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
             "--process-id", "1", "--timeout", "120"]
-    assert main([*base, "solve", "case.json"]) == 2
-    assert main([*base, *SWEEP, "--out", str(tmp_path), "--restart"]) == 2
-    assert main(["launch", "--num-processes", "2", "fig6"]) == 2
-    assert main([*base[:-2], "--timeout", "0", "fig6"]) == 2
+    out = ["--out", str(tmp_path)]
+    for argv, message in [
+            ([*base, "solve", "case.json"], "launch: expected a sweep command"),
+            ([*base, *SWEEP, *out, "--restart"], "--restart: with several processes"),
+            (["launch", "--num-processes", "2", "fig6"], "--coordinator: missing"),
+            ([*base[:-2], "--timeout", "0", "fig6"], "--timeout: expected a positive number"),
+            # The sweep's own checks, before the process meets its (absent) peers.
+            ([*base, *SWEEP, *out, "--chunk-size", "0"], "--chunk-size: expected a positive"),
+            ([*base, *SWEEP, *out, "--p-max", "-1"], "--p-max: expected values >= 0"),
+            ([*base, "rank", "--object", "cylinder", *out], "--object: object: 'cylinder'")]:
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err, argv
     assert time.monotonic() - start < 60
 
 
-def rendezvous_pair(first: distributed.Launch, second: distributed.Launch, hashes=("a", "a")):
-    """Run the rendezvous of two Launches in threads: their errors (None when ok)."""
-    errors = [None, None]
+def rendezvous_all(launches, hashes=None, stagger=0.0):
+    """Run the rendezvous of Launches in threads (each started `stagger` s after
+    the one before): their errors (None when ok)."""
+    hashes = hashes or ["a" * 12] * len(launches)
+    errors = [None] * len(launches)
 
-    def meet(i, launch_, digest):
+    def meet(i):
         try:
-            distributed.rendezvous(launch_, digest)
+            distributed.rendezvous(launches[i], hashes[i])
         except distributed.LaunchError as e:
             errors[i] = str(e)
 
-    threads = [threading.Thread(target=meet, args=(i, l, h))
-               for i, (l, h) in enumerate(zip((first, second), hashes))]
-    for t in threads:
-        t.start()
+    threads = []
+    for i in range(len(launches)):
+        threads.append(threading.Thread(target=meet, args=(i,)))
+        threads[-1].start()
+        time.sleep(stagger)
     for t in threads:
         t.join(30)
     return errors
 
 
+def local(port, n, p, timeout=5):
+    return distributed.Launch("127.0.0.1", port, n, p, timeout=timeout)
+
+
 def test_rendezvous_refuses_mismatched_processes():
     port = free_port()
-    zero = distributed.Launch("127.0.0.1", port, 2, 0, timeout=5)
-    assert rendezvous_pair(zero, distributed.Launch("127.0.0.1", port, 2, 1, timeout=5)) == [
-        None, None]
-    errors = rendezvous_pair(zero, distributed.Launch("127.0.0.1", port, 3, 1, timeout=5))
+    assert rendezvous_all([local(port, 2, 0), local(port, 2, 1)]) == [None, None]
+    errors = rendezvous_all([local(port, 2, 0), local(port, 3, 1)])
     assert "process 1 was started with --num-processes 3, process 0 with 2" in errors[0]
-    assert "process 0 refused it" in errors[1]
-    errors = rendezvous_pair(zero, distributed.Launch("127.0.0.1", port, 2, 1, timeout=5),
-                             hashes=("a" * 12, "b" * 12))
-    assert "process 1 runs another sweep" in errors[0] and "runs another sweep" in errors[1]
+    assert errors[1].startswith("process 1 of 3: process 0 stopped the launch: process 1 was")
+    # Process 2 runs another sweep: process 1, which had joined, is told why at once.
+    start = time.monotonic()
+    errors = rendezvous_all([local(port, 3, 0, 20), local(port, 3, 1, 20), local(port, 3, 2, 20)],
+                            hashes=["a" * 12, "a" * 12, "b" * 12], stagger=0.5)
+    assert "process 2 runs another sweep (options hash bbbbbbbbbbbb) than process 0" in errors[0]
+    assert errors[1].startswith("process 1 of 3: process 0 stopped the launch: process 2 runs")
+    assert "process 0 stopped the launch: process 2 runs another sweep" in errors[2]
+    assert time.monotonic() - start < 10  # not the 20-s timeout
+
+
+def test_a_peer_that_joined_and_went_away_may_join_again():
+    port = free_port()
+    zero = threading.Thread(target=distributed.rendezvous, args=(local(port, 2, 0, 20), "h"))
+    zero.start()
+    for _ in range(100):  # a process 1 that says hello, then dies
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1) as gone:
+                gone.sendall(f"{distributed.PROTOCOL} 2 1 h\n".encode())
+            break
+        except OSError:
+            time.sleep(0.05)
+    time.sleep(1.5)
+    distributed.rendezvous(local(port, 2, 1, 20), "h")  # its restart joins: no duplicate
+    zero.join(10)
+    assert not zero.is_alive()
 
 
 def test_the_coordinator_port_in_use_is_an_error():
@@ -205,8 +243,11 @@ def test_slurm_variables():
     assert launch_.source == "slurm" and launch_.timeout == 30 and launch_.bind_host == "::"
     del env["SLURM_STEP_NODELIST"]
     assert distributed.resolve(None, None, None, port=4000, environ=env).coordinator == "gpu007:4000"
-    assert distributed.first_node("node-a") == "node-a"
-    assert distributed.first_node("rack1-n[3-5]") == "rack1-n3"
+    for nodelist, first in [("node-a", "node-a"), ("rack1-n[3-5]", "rack1-n3"),
+                            ("n[1-2]-ib", "n1-ib"), ("rack[1-2]-node[01-04]", "rack1-node01"),
+                            ("a[1-2],b[3]", "a1"), ("node[001-004]", "node001"),
+                            ("gpu[007-010,012],cpu1", "gpu007"), ("h.example.org", "h.example.org")]:
+        assert distributed.first_node(nodelist) == first, nodelist
     # Options win over SLURM's variables.
     launch_ = distributed.resolve("127.0.0.1:5000", "2", "0", environ=env)
     assert (launch_.coordinator, launch_.num_processes, launch_.bind_host) == (
@@ -226,8 +267,19 @@ def test_slurm_variables():
     ((None, None, None), {"SLURM_PROCID": "0", "SLURM_NTASKS": "2"}, "SLURM_NODELIST: not set"),
     ((None, None, None), {"SLURM_PROCID": "0", "SLURM_NTASKS": "2", "SLURM_NODELIST": "[1-2]"},
      "SLURM_NODELIST: expected a SLURM node list"),
+    ((None, None, None), {"SLURM_PROCID": "0", "SLURM_NTASKS": "2", "SLURM_NODELIST": "a[1-2"},
+     "SLURM_NODELIST: expected a SLURM node list"),
+    ((None, None, None), {"SLURM_PROCID": "2", "SLURM_NTASKS": "2", "SLURM_NODELIST": "a"},
+     "SLURM_PROCID: expected 0 <= SLURM_PROCID < SLURM_NTASKS (2), got 2"),
 ])
 def test_bad_launch_options_name_the_option(options, environ, message):
     with pytest.raises(distributed.LaunchOptionError) as error:
         distributed.resolve(*options, environ=environ)
     assert message in str(error.value)
+
+
+@pytest.mark.parametrize("port", [0, 70000])
+def test_a_slurm_port_out_of_range_is_an_error(port):
+    env = {"SLURM_PROCID": "0", "SLURM_NTASKS": "2", "SLURM_NODELIST": "a"}
+    with pytest.raises(distributed.LaunchOptionError, match="--port: expected a port in 1-65535"):
+        distributed.resolve(None, None, None, port=port, environ=env)

@@ -30,25 +30,74 @@ def claim_file(path, generation, owner, age=0.0):
     return target
 
 
+def names(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def released(folder, name):
+    return bool(json.loads((folder / name).read_text()).get("released"))
+
+
 def test_one_holder_and_release(tmp_path):
     path = tmp_path / "results.lock"
     with lock.held(path) as first:
         assert first.held and first.owner["pid"] == os.getpid()
-        assert [p.name for p in tmp_path.iterdir()] == ["results.lock.0"]
+        assert names(tmp_path) == ["results.lock.0"]
         # Another claimant while the owner lives (this process, so alive): refused.
         with lock.held(path) as second:
             assert not second.held and second.owner["token"] == first.owner["token"]
-    assert list(tmp_path.iterdir()) == []  # released
+    # Released: the claim stays, marked, so that its number is never used again.
+    assert names(tmp_path) == ["results.lock.0"] and released(tmp_path, "results.lock.0")
     with lock.held(path) as again:
-        assert again.held
+        assert again.held and names(tmp_path) == ["results.lock.1"]
+    assert released(tmp_path, "results.lock.1")
+
+
+def test_a_claimant_that_decided_late_never_holds_beside_the_holder(tmp_path, monkeypatch):
+    """C finds claim 0 stale; before C makes claim 1, A takes over (1) and
+    releases, and B takes the next (2). C's claim 1 is then not the highest:
+    C withdraws it and finds B holding."""
+    path = tmp_path / "results.lock"
+    claim_file(path, 0, {**lock.machine(), "pid": dead_pid()})
+    judged, holders = lock.is_stale, {}
+
+    def late(target, owner, stale_after=lock.STALE_AFTER):
+        verdict = judged(target, owner, stale_after)
+        if not holders:
+            holders["A"] = "running"
+            with lock.held(path) as a:
+                holders["A"] = a.held
+            holders["B"] = lock.held(path)
+            holders["B claim"] = holders["B"].__enter__()
+        return verdict
+
+    monkeypatch.setattr(lock, "is_stale", late)
+    with lock.held(path) as c:
+        monkeypatch.setattr(lock, "is_stale", judged)
+        assert holders["A"] is True and holders["B claim"].held
+        assert not c.held and c.owner["token"] == holders["B claim"].owner["token"]
+        assert names(tmp_path) == ["results.lock.2"]
+        with lock.held(path) as d:
+            assert not d.held
+    holders["B"].__exit__(None, None, None)
 
 
 def test_a_claim_of_a_dead_process_on_this_host_is_stale(tmp_path):
     path = tmp_path / "results.lock"
-    claim_file(path, 0, {"host": socket.gethostname(), "pid": dead_pid()})
+    claim_file(path, 0, {**lock.machine(), "pid": dead_pid()})
     with lock.held(path) as claim:
         assert claim.held
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["results.lock.1"]
+        assert names(tmp_path) == ["results.lock.1"]
+
+
+def test_a_dead_pid_of_another_machine_with_this_host_name_is_not_stale(tmp_path):
+    """Cloned machines share host names; a pid means nothing across boots or
+    pid namespaces: such a claim goes stale only by its age."""
+    path = tmp_path / "results.lock"
+    for other in ({"boot": "another-boot"}, {"pidns": "pid:[1]"}):
+        claim_file(path, 0, {**lock.machine(), **other, "pid": dead_pid()})
+        with lock.held(path) as claim:
+            assert not claim.held
 
 
 def test_another_hosts_claim_is_stale_only_when_not_refreshed(tmp_path):
@@ -60,7 +109,7 @@ def test_another_hosts_claim_is_stale_only_when_not_refreshed(tmp_path):
     claim_file(path, 0, other, age=lock.STALE_AFTER + 20)
     with lock.held(path) as claim:
         assert claim.held
-    assert list(tmp_path.iterdir()) == []
+    assert names(tmp_path) == ["results.lock.1"] and released(tmp_path, "results.lock.1")
 
 
 def test_the_holder_keeps_its_claim_fresh(tmp_path):
@@ -125,7 +174,7 @@ def test_processes_racing_for_a_free_lock_elect_one(tmp_path):
 
 
 def test_processes_racing_to_break_a_stale_lock_elect_one(tmp_path):
-    stale = {"host": socket.gethostname(), "pid": dead_pid()}
+    stale = {**lock.machine(), "pid": dead_pid()}
     winners = contend(tmp_path, lambda path: claim_file(path, 0, stale))
     assert all(len(w) == 1 for w in winners), winners
 
@@ -138,8 +187,14 @@ FINISHER = textwrap.dedent("""
     out, go, index = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
     # Both processes must see every chunk done: each waits after its records
     # (long enough for the other's last one) before it looks.
-    refresh = sweep._refresh_manifest
-    sweep._refresh_manifest = lambda *a: (refresh(*a), time.sleep(0.3))
+    write = sweep.atomic_write
+
+    def write_then_wait(path, text):
+        write(path, text)
+        if path.name.endswith(".done.json"):
+            time.sleep(0.3)
+
+    sweep.atomic_write = write_then_wait
 
     def work(chunk):
         while chunk[0] >= 4 and not go.exists():  # the last chunks (2, 3) end together
@@ -150,7 +205,7 @@ FINISHER = textwrap.dedent("""
         fd = os.open(out / "finished", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         os.write(fd, str(os.getpid()).encode())
         os.close(fd)
-        time.sleep(0.2)
+        time.sleep(0.5)
         return 0
 
     run = sweep.run({"kind": "race"}, list(range(8)), work, out, 2, process_index=index,
@@ -183,7 +238,9 @@ def test_processes_finishing_together_write_the_results_once(tmp_path):
         assert (out / "finished").read_text() == writer.rsplit(":", 1)[1]
         rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
         assert rows == [{"x": x, "square": x * x} for x in range(8)]
-        assert not list(out.glob("chunks/results.lock*")) and not list(out.glob("**/*.tmp"))
+        locks = list(out.glob("chunks/results.lock*"))
+        assert len(locks) == 1 and released(locks[0].parent, locks[0].name)
+        assert not list(out.glob("**/*.tmp"))
 
 
 def test_a_rerun_after_a_writer_died_writes_the_results(tmp_path):
@@ -192,8 +249,37 @@ def test_a_rerun_after_a_writer_died_writes_the_results(tmp_path):
                      process_count=2)
     assert part.rows is None
     claim_file(tmp_path / "chunks" / "results.lock", 0,
-               {"host": socket.gethostname(), "pid": dead_pid()})  # died while writing
+               {**lock.machine(), "pid": dead_pid()})  # died while writing
     whole = sweep.run({"a": 1}, list(range(4)), work, tmp_path, 2, process_index=1,
                       process_count=2, finish=lambda run: 7)
     assert whole.finished == 7 and [r["x"] for r in whole.rows] == [0, 1, 2, 3]
     assert whole.writer == f"{socket.gethostname()}:{os.getpid()}"
+
+
+def test_a_peer_that_looks_after_the_writer_has_finished_does_not_write_again(tmp_path,
+                                                                             monkeypatch):
+    """Process 0's last record is written; before it looks, process 1 finishes,
+    writes the results and its products and releases the lock. Process 0 then
+    takes the (released) lock, finds the results written from the same chunks
+    and leaves them: the products are written once."""
+    work = lambda c: [{"x": x} for x in c]  # noqa: E731
+    finished, write = [], sweep.atomic_write
+
+    def peer_finishes_meanwhile(path, text):
+        write(path, text)
+        if path.name == "00002.done.json":  # process 0's last chunk
+            other = sweep.run({"a": 1}, list(range(8)), work, tmp_path, 2, process_index=1,
+                              process_count=2, finish=lambda run: finished.append(1))
+            assert other.rows is not None and finished == [1]
+
+    sweep.run({"a": 1}, list(range(8)), work, tmp_path, 2, process_index=1, process_count=2)
+    (tmp_path / "chunks" / "00003.done.json").unlink()  # process 1 is not done yet
+    monkeypatch.setattr(sweep, "atomic_write", peer_finishes_meanwhile)
+    late = sweep.run({"a": 1}, list(range(8)), work, tmp_path, 2, process_index=0,
+                     process_count=2, finish=lambda run: finished.append(0))
+    assert late.complete and late.rows is None and finished == [1]
+    assert late.writer == f"{socket.gethostname()}:{os.getpid()}"
+    # A rerun (nothing left to compute) writes the results and products again.
+    again = sweep.run({"a": 1}, list(range(8)), work, tmp_path, 2, process_index=0,
+                      process_count=2, finish=lambda run: finished.append(2))
+    assert again.rows == [{"x": x} for x in range(8)] and finished == [1, 2]

@@ -166,12 +166,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None, *, before_run=None) -> int:
+def main(argv=None, *, before_sweep=None) -> int:
     """The command line `argv` (default sys.argv[1:]) -> exit status.
 
-    before_run(args): called once the options are resolved, just before the
-    command runs (`launch` starts jax.distributed there); a non-zero return is
-    the exit status and the command does not run."""
+    before_sweep(args): called by a sweep command once its options are checked
+    and its inputs loaded, just before its chunks run (`launch` meets its
+    peers and starts jax.distributed there); a non-zero return is the exit
+    status and the sweep does not run."""
     from jaxgrasp.io import config
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -192,8 +193,7 @@ def main(argv=None, *, before_run=None) -> int:
     from jaxgrasp.runtime.programs import enable_cache
 
     enable_cache()  # $JAXGRASP_CACHE, else ~/.cache/jaxgrasp (programs.py)
-    if before_run is not None and (status := before_run(args)):
-        return status
+    args.before_sweep = before_sweep
     return args.func(args)
 
 

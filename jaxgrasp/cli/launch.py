@@ -61,21 +61,23 @@ def cmd_launch(args) -> int:
     except distributed.LaunchOptionError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return main(inner, before_run=lambda sweep_args: _start(launch, sweep_args))
+    if "--restart" in inner and launch.num_processes > 1:  # (sweeps.py refuses it too)
+        from jaxgrasp.cli.sweeps import RESTART_WITH_PEERS
+
+        print(f"error: --restart: {RESTART_WITH_PEERS}", file=sys.stderr)
+        return 2
+    return main(inner, before_sweep=lambda sweep_args: _start(launch, sweep_args))
 
 
 def _start(launch, args) -> int:
-    """Before the sweep runs (its options resolved): refuse --restart with peers,
-    meet them, start jax.distributed; an exit status, 0 to go on."""
-    from jaxgrasp.cli.sweeps import RESTART_WITH_PEERS, sweep_config
+    """Before the sweep's chunks run (its options checked, its inputs loaded):
+    meet the peers, start jax.distributed; an exit status, 0 to go on."""
     from jaxgrasp.io import config as config_lib
     from jaxgrasp.io.sweep import config_hash
     from jaxgrasp.runtime import distributed
 
-    if args.restart and launch.num_processes > 1:
-        print(f"error: --restart: {RESTART_WITH_PEERS}", file=sys.stderr)
-        return 2
-    digest = config_hash(sweep_config(config_lib.resolved(args.parser, args, args.command)))
+    # Every option, display ones too: the processes must agree on the products.
+    digest = config_hash(config_lib.resolved(args.parser, args, args.command))
     try:
         started = distributed.start(launch, digest)
     except distributed.LaunchError as e:

@@ -107,7 +107,9 @@ def _simulated_line(simulated: dict) -> str:
 def _sweep(args, items, work, label: str, results_name: str, finish) -> int:
     """Run `work` over `items` resumably in args.out (sweep.run), with
     finish(run) -> exit status run by the process that writes the results;
-    saves config.toml. The exit status: finish's, else 0."""
+    saves config.toml. The exit status: finish's, else 0. Every check of the
+    command's options is done before this is called: `launch`'s start
+    (args.before_sweep) runs here, so a bad option never waits for peers."""
     from pathlib import Path
 
     import jax
@@ -115,6 +117,8 @@ def _sweep(args, items, work, label: str, results_name: str, finish) -> int:
     from jaxgrasp.io import config as config_lib
     from jaxgrasp.io import sweep
 
+    if getattr(args, "before_sweep", None) is not None and (status := args.before_sweep(args)):
+        return status
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     resolved = config_lib.resolved(args.parser, args, args.command)
@@ -137,7 +141,7 @@ def _sweep(args, items, work, label: str, results_name: str, finish) -> int:
         print(f"{run.done} of {run.num_chunks} chunks done in {out}; the process that finishes "
               "the last one writes the results", file=sys.stderr)
     elif run.rows is None:
-        print(f"every chunk is done in {out}; process {run.writer} is writing the results",
+        print(f"every chunk is done in {out}; process {run.writer} writes the results",
               file=sys.stderr)
     return 0 if run.finished is None else run.finished
 

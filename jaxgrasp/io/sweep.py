@@ -24,8 +24,10 @@ Several processes (`jaxgrasp launch`, docs/sweeps.md): with `process_index` /
 `process_count` (default jax.process_index() / jax.process_count(), which
 `jax.distributed.initialize` sets), process p runs the chunks with
 index % count == p on a shared folder. The per-chunk records (not the
-manifest's `done` table, which each process rewrites from them) are the
-truth, so concurrent processes never lose each other's work. A process that
+manifest's `done` table, which is rewritten from them) are the
+truth, so concurrent processes never lose each other's work (with several
+processes only the results' writer refreshes that table, once, so that a
+slower process's partial view never lands after the final one). A process that
 finds every chunk done when its own are finished takes the folder's results
 lock (`io.lock`: exclusive create, stale-lock rule) and, holding it, writes the
 results and runs `finish(run)` (the command's products); one that finds the
@@ -208,7 +210,8 @@ def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: boo
             records[index] = {"rows": len(rows), "seconds": time.perf_counter() - start,
                               "sha256": _sha256(path)}
             atomic_write(_record_path(out_dir, index), json.dumps(records[index]) + "\n")
-            _refresh_manifest(out_dir, manifest, records)
+            if process_count == 1:  # with peers, only the results' writer (below) writes it
+                _refresh_manifest(out_dir, manifest, records)
             computed += 1
             bar.update(len(rows))
     # Other processes may have finished chunks meanwhile.
@@ -221,9 +224,15 @@ def run(config: dict, items: list, work, out_dir, chunk_size: int, *, quiet: boo
         if not claim.held:
             return Run(out_dir, len(chunks), len(records), computed, seconds, None, None,
                        writer=claim.describe(), **mine_counts)
-        _refresh_manifest(out_dir, manifest, records)
         text = "".join(chunk_path(out_dir, i).read_text() for i in range(len(chunks)))
         results = out_dir / results_name
+        if (process_count > 1 and computed and claim.previous is not None and results.exists()
+                and results.read_text() == text):
+            # A peer that finished with this process wrote them, with its products,
+            # before this process looked; a rerun (nothing computed) writes them again.
+            return Run(out_dir, len(chunks), len(chunks), computed, seconds, None, None,
+                       writer=lock_lib.Claim(False, claim.previous).describe(), **mine_counts)
+        _refresh_manifest(out_dir, manifest, records)
         atomic_write(results, text)
         for stray in (out_dir / "chunks").glob("*.tmp"):  # left by a killed process
             stray.unlink(missing_ok=True)

@@ -7,16 +7,19 @@ SLURM's environment (`from_slurm`). `start(launch)` then
 
   1. meets its peers (`rendezvous`): process 0 listens on the coordinator
      address, every other process connects (retrying) and says who it is, the
-     run's sweep hash and N; process 0 answers `ok` once all N have come, or
-     fails with a message naming the missing ids, a duplicate id or a
-     mismatch. Nobody waits longer than `timeout` seconds: a peer that never
-     comes up is an error with a message, never a hang (JAX's own
-     initialisation would abort the process after its timeout with a C++
+     hash of its options and N; process 0 answers `ok` once all N are there
+     (a peer that joined and went away is forgotten and may join again), or
+     stops every joined process with a message naming the missing ids, a
+     duplicate id or a mismatch. The meeting ends after `timeout` seconds: a
+     peer that never comes up is an error with a message, never a hang (JAX's
+     own initialisation would abort the process after its timeout with a C++
      stack trace);
   2. calls `jax.distributed.initialize` (process 0 hosts the coordination
      service on the same port) and reads the device topology: every process
      sees the N processes' devices, `jax.process_index()` = p and
-     `jax.process_count()` = N;
+     `jax.process_count()` = N (initialisation and its shutdown barrier take
+     `timeout` too; a peer that dies in the moment between the meeting and
+     the shutdown makes JAX abort the others);
   3. calls `jax.distributed.shutdown()`. jaxgrasp's sweeps need no
      communication after the start (each process solves its own chunks on its
      local devices and meets the others in the shared folder), and a
@@ -36,7 +39,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import ipaddress
+import select
 import math
 import os
 import re
@@ -108,17 +113,22 @@ def parse_address(text: str, option: str = "--coordinator") -> tuple[str, int]:
 
 
 def first_node(nodelist: str, variable: str = "SLURM_NODELIST") -> str:
-    """The first host of a SLURM node list: 'gpu[003-007,012],cpu1' -> 'gpu003'."""
-    match = re.match(r"([^,\[]+)(?:\[([^\]]+)\])?", nodelist or "")
-    if match is None or not match.group(1):
+    """The first host of a SLURM node list: 'gpu[003-007,012],cpu1' -> 'gpu003',
+    'rack[1-2]-node[01-04]' -> 'rack1-node01', 'n[1-2]-ib' -> 'n1-ib'."""
+    text = nodelist or ""
+    first, depth = "", 0
+    for char in text:  # the first comma-separated entry (commas in brackets do not count)
+        if char == "," and depth == 0:
+            break
+        depth += {"[": 1, "]": -1}.get(char, 0)
+        if depth not in (0, 1):
+            break
+        first += char
+    host = re.sub(r"\[([^\]]*)\]", lambda m: re.split(r"[-,]", m.group(1))[0], first)
+    if (depth != 0 or not host or "[" in host or "]" in host
+            or not re.fullmatch(r"[A-Za-z0-9._-]+", host) or first.startswith("[")):
         raise LaunchOptionError(f"{variable}: expected a SLURM node list, got {nodelist!r}")
-    prefix, ranges = match.group(1), match.group(2)
-    if ranges is None:
-        return prefix
-    first = ranges.split(",")[0].split("-")[0]
-    if not first.isdigit():
-        raise LaunchOptionError(f"{variable}: expected a SLURM node list, got {nodelist!r}")
-    return prefix + first
+    return host
 
 
 def _integer(text, name: str, low: int) -> int:
@@ -141,6 +151,9 @@ def from_slurm(environ, port: int | None = None) -> Launch | None:
         return None
     process_id = _integer(environ["SLURM_PROCID"], "SLURM_PROCID", 0)
     num_processes = _integer(environ["SLURM_NTASKS"], "SLURM_NTASKS", 1)
+    if process_id >= num_processes:
+        raise LaunchOptionError(f"SLURM_PROCID: expected 0 <= SLURM_PROCID < SLURM_NTASKS "
+                                f"({num_processes}), got {process_id}")
     for variable in ("SLURM_STEP_NODELIST", "SLURM_JOB_NODELIST", "SLURM_NODELIST"):
         if environ.get(variable):
             host = first_node(environ[variable], variable)
@@ -150,6 +163,8 @@ def from_slurm(environ, port: int | None = None) -> Launch | None:
                                 "give --coordinator HOST:PORT")
     if port is None:
         port = SLURM_PORT_BASE + _integer(environ.get("SLURM_JOB_ID", "0"), "SLURM_JOB_ID", 0) % 10000
+    elif not 0 < port < 65536:
+        raise LaunchOptionError(f"--port: expected a port in 1-65535, got {port}")
     return Launch(host, port, num_processes, process_id, source="slurm")
 
 
@@ -207,29 +222,53 @@ def _listen(launch: Launch) -> socket.socket:
                                       and socket.has_dualstack_ipv6()
                                       and launch.bind_host == "::")
     except OSError as e:
+        hint = ("; is another launch using the port?" if e.errno == errno.EADDRINUSE else
+                "; --bind must be an address of this host" if e.errno == errno.EADDRNOTAVAIL
+                else "")
         raise LaunchError(f"{launch.describe()}: cannot listen on {launch.bind_host} port "
-                          f"{launch.port} for the coordinator ({e.strerror or e}); is another "
-                          "launch using the port?") from None
+                          f"{launch.port} for the coordinator ({e.strerror or e}){hint}") from None
     return server
 
 
+def _alive(conn: socket.socket) -> bool:
+    """Whether the peer behind `conn` is still there (it has not closed it)."""
+    try:
+        readable, _, _ = select.select([conn], [], [], 0)
+        return not readable or conn.recv(1, socket.MSG_PEEK) != b""
+    except OSError:
+        return False
+
+
+def _send(conn: socket.socket, line: str) -> None:
+    with contextlib.suppress(OSError):
+        conn.sendall(f"{line}\n".encode())
+
+
 def _gather(launch: Launch, sweep_hash: str) -> None:
-    """Process 0's side of the rendezvous."""
+    """Process 0's side of the rendezvous. A peer that joined and then went
+    away is forgotten (it may join again); a mismatch stops every process that
+    has joined, with the reason."""
     deadline = time.monotonic() + launch.timeout
     joined: dict[int, socket.socket] = {}
     expected = set(range(1, launch.num_processes))
     server = _listen(launch)
     try:
-        while set(joined) != expected:
+        while True:
+            for p in [p for p, conn in joined.items() if not _alive(conn)]:
+                joined.pop(p).close()
+            if set(joined) == expected:
+                break
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(expected - set(joined))
-                raise LaunchError(
-                    f"{launch.describe()}: {len(joined) + 1} of {launch.num_processes} processes "
-                    f"joined at {launch.coordinator} within {launch.timeout:g} s; missing "
-                    f"process ids: {', '.join(map(str, missing))} (were they started, with "
-                    f"--coordinator {launch.coordinator}?)")
-            server.settimeout(left)
+                problem = (f"{len(joined) + 1} of {launch.num_processes} processes joined at "
+                           f"{launch.coordinator} within {launch.timeout:g} s; missing process "
+                           f"ids: {', '.join(map(str, missing))}")
+                for conn in joined.values():
+                    _send(conn, f"error: {problem}")
+                raise LaunchError(f"{launch.describe()}: {problem} (were they started, with "
+                                  f"--coordinator {launch.coordinator}?)")
+            server.settimeout(min(left, 1.0))
             try:
                 conn, _ = server.accept()
             except socket.timeout:
@@ -243,11 +282,12 @@ def _gather(launch: Launch, sweep_hash: str) -> None:
             if problem is None:
                 joined[int(words[3])] = conn
                 continue
-            with contextlib.suppress(OSError):
-                conn.sendall(f"error: {problem}\n".encode())
+            _send(conn, f"error: {problem}")
             conn.close()
             if problem.startswith("not a jaxgrasp launch"):
                 continue
+            for other in joined.values():
+                _send(other, f"error: {problem}")
             raise LaunchError(f"{launch.describe()}: {problem}")
         for conn in joined.values():
             conn.sendall(b"ok\n")
@@ -267,7 +307,7 @@ def _check_hello(words, launch: Launch, sweep_hash: str, joined) -> str | None:
                 f"{launch.num_processes}")
     if not 0 < p < n:
         return f"a process joined with --process-id {p}; expected 1 to {n - 1}"
-    if p in joined:
+    if p in joined and _alive(joined[p]):
         return f"two processes joined with --process-id {p}"
     if theirs != sweep_hash:
         return (f"process {p} runs another sweep (options hash {theirs[:12]}) than process 0 "
@@ -296,7 +336,7 @@ def _join(launch: Launch, sweep_hash: str) -> None:
         if answer == "ok":
             return
         if answer.startswith("error: "):
-            raise LaunchError(f"{launch.describe()}: process 0 refused it: {answer[7:]}")
+            raise LaunchError(f"{launch.describe()}: process 0 stopped the launch: {answer[7:]}")
         if time.monotonic() >= deadline:
             raise LaunchError(
                 f"{launch.describe()}: the coordinator at {launch.coordinator} took its hello, "
