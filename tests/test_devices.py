@@ -15,7 +15,7 @@ from jaxgrasp.lp import PDHG
 from jaxgrasp.paper import fig6, table2
 from jaxgrasp.planning import candidates
 from jaxgrasp.robot import objects
-from jaxgrasp.runtime import devices
+from jaxgrasp.runtime import devices, lanes
 from jaxgrasp.solve import solve
 
 
@@ -31,8 +31,10 @@ def sharded_results(expected: int) -> dict:
     hand = table2.standin_hand()
     obj = objects.parse_object_spec(table2.OBJECT_SPEC)
     plan = candidates.plan(hand, obj, (0, 1, 2), 6, seed=1)
+    # Padded as `evaluate` pads (lanes.batch_size): the same compiled IK serves both.
+    size = lanes.batch_size(6, devices.multiple(mesh))
     batch, _ = devices.pad_batch(tuple(np.asarray(a) for a in (plan.points, plan.normals,
-                                                               plan.starts)), devices.multiple(mesh))
+                                                               plan.starts)), size)
     shared = devices.replicate((hand, obj, plan.object_pose), mesh)
     ik, _ = candidates.ik_and_contacts(shared[0], shared[1], *devices.shard(batch, mesh),
                                        shared[2], plan.fingers, "fpc", 60)

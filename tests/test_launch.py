@@ -133,15 +133,18 @@ def test_a_killed_process_resumes_to_the_same_result(reference, tmp_path):
 
 
 def test_a_peer_that_never_comes_fails_within_the_timeout(tmp_path):
-    port = free_port()
+    """Process 1 of one launch and process 0 of another, each alone."""
     start = time.monotonic()
-    code, _, err = finished(launch(port, 1, tmp_path / "alone1", timeout=3))
+    lone_peer = launch(free_port(), 1, tmp_path / "alone1", timeout=3)
+    lone_coordinator = launch(free_port(), 0, tmp_path / "alone0", timeout=3)
+    code, _, err = finished(lone_peer)
     assert code == 3 and "process 1 of 2: no coordinator answered at 127.0.0.1:" in err
     assert "within 3 s" in err and "Traceback" not in err
-    code, _, err = finished(launch(port, 0, tmp_path / "alone0", timeout=3))
+    code, _, err = finished(lone_coordinator)
     assert code == 3, err[-3000:]
     assert "process 0 of 2: 1 of 2 processes joined" in err and "missing process ids: 1" in err
-    assert time.monotonic() - start < 60  # two start-ups and two 3-s timeouts
+    assert "Traceback" not in err
+    assert time.monotonic() - start < 60  # start-ups and the 3-s timeouts
 
 
 def test_bad_launch_command_lines_exit_2_before_waiting(tmp_path, capsys):
@@ -209,20 +212,25 @@ def test_rendezvous_refuses_mismatched_processes():
 
 
 def test_a_peer_that_joined_and_went_away_may_join_again():
+    """Three processes: process 1 says hello and dies; process 0, still waiting
+    for process 2, forgets it, and process 1's restart joins (no duplicate)."""
     port = free_port()
-    zero = threading.Thread(target=distributed.rendezvous, args=(local(port, 2, 0, 20), "h"))
+    errors = []
+    zero = threading.Thread(target=lambda: errors.append(
+        distributed.rendezvous(local(port, 3, 0, 30), "h")))
     zero.start()
-    for _ in range(100):  # a process 1 that says hello, then dies
+    for _ in range(200):
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=1) as gone:
-                gone.sendall(f"{distributed.PROTOCOL} 2 1 h\n".encode())
+                gone.sendall(f"{distributed.PROTOCOL} 3 1 h\n".encode())
             break
         except OSError:
             time.sleep(0.05)
-    time.sleep(1.5)
-    distributed.rendezvous(local(port, 2, 1, 20), "h")  # its restart joins: no duplicate
+    time.sleep(1.5)  # process 0 looks at its peers every second
+    assert rendezvous_all([local(port, 3, 1, 30), local(port, 3, 2, 30)], ["h", "h"],
+                          stagger=0.5) == [None, None]
     zero.join(10)
-    assert not zero.is_alive()
+    assert errors == [None]
 
 
 def test_the_coordinator_port_in_use_is_an_error():

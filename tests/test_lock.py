@@ -133,22 +133,31 @@ CONTENDER = textwrap.dedent("""
     for r in range(rounds):
         while not (go.parent / f"{go.name}.{r}").exists():
             time.sleep(0.001)
-        with lock.held(folder / f"round{r}" / "results.lock") as claim:
+        here = folder / f"round{r}"
+        with lock.held(here / "results.lock") as claim:
+            answered = time.time()
             if claim.held:
                 # No other holder may be inside at the same time.
-                inside = folder / f"round{r}" / "inside"
-                fd = os.open(inside, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-                os.write(fd, str(os.getpid()).encode())
+                fd = os.open(here / "inside", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
                 os.close(fd)
                 time.sleep(hold)
-                (folder / f"round{r}" / f"won.{os.getpid()}").write_text("")
-                inside.unlink()
+                (here / "inside").unlink()
+                record = {"token": claim.owner["token"], "claiming": claim.owner["time"],
+                          "acquired": answered, "released": time.time()}
+            else:
+                record = {"owner": claim.owner.get("token"), "answered": answered}
+        kind = "won" if claim.held else "lost"
+        (here / f"{kind}.{os.getpid()}").write_text(json.dumps(record))
 """)
 
 
 def contend(tmp_path, prepare, processes=3):
     """`processes` processes race for the lock in ROUNDS fresh folders (each
-    prepared by prepare(path)); returns the winners' pids per round."""
+    prepared by prepare(path)), all let go at once. Asserts that each round has
+    a holder, that holders never overlap (a later one is a process that
+    arrived after the release: the machine is loaded), and that every process
+    refused names a holder of that round, refused after that holder began to
+    claim. Returns the number of holders per round."""
     script = tmp_path / "contender.py"
     script.write_text(CONTENDER)
     for r in range(ROUNDS):
@@ -158,25 +167,36 @@ def contend(tmp_path, prepare, processes=3):
     procs = [subprocess.Popen([sys.executable, str(script), str(tmp_path), str(go), str(ROUNDS),
                                str(HOLD)], stderr=subprocess.PIPE, text=True)
              for _ in range(processes)]
-    time.sleep(2.0)  # every contender imported and waiting
+    time.sleep(2.0)  # the contenders import and wait
     for r in range(ROUNDS):
         (tmp_path / f"go.{r}").write_text("")
         time.sleep(HOLD + 0.5)
     for proc in procs:
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, err[-2000:]
-    return [sorted(p.name for p in (tmp_path / f"round{r}").glob("won.*")) for r in range(ROUNDS)]
+    holders = []
+    for r in range(ROUNDS):
+        here = tmp_path / f"round{r}"
+        won = sorted((json.loads(p.read_text()) for p in here.glob("won.*")),
+                     key=lambda w: w["acquired"])
+        lost = [json.loads(p.read_text()) for p in here.glob("lost.*")]
+        assert len(won) + len(lost) == processes and won
+        for first, then in zip(won, won[1:]):  # one after the other (a late arrival)
+            assert then["acquired"] >= first["released"]
+        by_token = {w["token"]: w for w in won}
+        for refused in lost:
+            assert refused["answered"] >= by_token[refused["owner"]]["claiming"]
+        holders.append(len(won))
+    return holders
 
 
-def test_processes_racing_for_a_free_lock_elect_one(tmp_path):
-    winners = contend(tmp_path, lambda path: None)
-    assert all(len(w) == 1 for w in winners), winners
+def test_processes_racing_for_a_free_lock_never_hold_it_together(tmp_path):
+    assert all(h >= 1 for h in contend(tmp_path, lambda path: None))
 
 
-def test_processes_racing_to_break_a_stale_lock_elect_one(tmp_path):
+def test_processes_racing_to_break_a_stale_lock_never_hold_it_together(tmp_path):
     stale = {**lock.machine(), "pid": dead_pid()}
-    winners = contend(tmp_path, lambda path: claim_file(path, 0, stale))
-    assert all(len(w) == 1 for w in winners), winners
+    assert all(h >= 1 for h in contend(tmp_path, lambda path: claim_file(path, 0, stale)))
 
 
 FINISHER = textwrap.dedent("""
