@@ -156,8 +156,9 @@ def contend(tmp_path, prepare, processes=3):
     prepared by prepare(path)), all let go at once. Asserts that each round has
     a holder, that holders never overlap (a later one is a process that
     arrived after the release: the machine is loaded), and that every process
-    refused names a holder of that round, refused after that holder began to
-    claim. Returns the number of holders per round."""
+    refused names a holder of that round (or found its claim still being
+    written), refused after that holder began to claim. Returns the number of
+    holders per round."""
     script = tmp_path / "contender.py"
     script.write_text(CONTENDER)
     for r in range(ROUNDS):
@@ -185,7 +186,10 @@ def contend(tmp_path, prepare, processes=3):
             assert then["acquired"] >= first["released"]
         by_token = {w["token"]: w for w in won}
         for refused in lost:
-            assert refused["answered"] >= by_token[refused["owner"]]["claiming"]
+            # The holder it names; None: it found the holder's claim still being
+            # written (created, not yet filled), which counts as held.
+            started = ([by_token[refused["owner"]]] if refused["owner"] is not None else won)
+            assert any(refused["answered"] >= w["claiming"] for w in started)
         holders.append(len(won))
     return holders
 
