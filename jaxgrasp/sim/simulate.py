@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import warnings
+import time
 
 import mujoco
 import numpy as np
@@ -79,7 +79,8 @@ GRAVITY = 9.81
 TILT_DEG = 5.0
 SECTIONS = 256
 COLLIDE = ("fingertips", "all")
-ENGINES = ("mjx", "c")
+ENGINES = ("auto", "mjx", "mjx-warp", "c", "c-serial")
+PRECISIONS = ("float32", "float64")
 GROUPS = "ABCD"  # the outcome groups of `classify`
 
 
@@ -309,6 +310,7 @@ class Outcomes:
     status: list
     group: list
     engine: str
+    precision: str | None = None  # the MJX engines' floating-point precision
 
     def counts(self) -> dict:
         """Trials per group A-D (and "unstable")."""
@@ -407,9 +409,6 @@ def start_postures(scene: Scene, q, q_desired, clearance: float) -> np.ndarray:
     return np.array(out)
 
 
-TRIAL_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_invweight0", "dof_invweight0")
-
-
 def trial_model(scene: Scene, weight: float, cm_offset) -> mujoco.MjModel:
     """A copy of the scene's model with the object's weight [N] (mass and inertia
     scaled from the nominal load) and CM offset [m] (object frame), and the
@@ -438,17 +437,57 @@ def _outcomes(scene, schedule, heights, axes, forces, engine) -> Outcomes:
                     normal_forces=forces, status=status, group=group, engine=engine)
 
 
-def simulate(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
-             engine: str = "mjx", chunk_size: int = 64, progress=None) -> Outcomes:
-    """Run the trials: engine "mjx" (vmapped over `chunk_size` trials at a time,
-    the last chunk padded so every chunk shares one compilation) or "c"
-    (mujoco.mj_step, one trial at a time). progress: a callable given the number
-    of trials finished, or None."""
+def choose_engine(engine: str = "auto") -> str:
+    """The engine that `engine` names: "auto" is MuJoCo Warp through MJX on a GPU
+    where warp-lang is installed, else MJX's JAX implementation on a GPU, else
+    the C engine on every core (docs/simulation.md gives the measurements)."""
+    from jaxgrasp.sim import mjx_trials
+
     if engine not in ENGINES:
         raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
-    if engine == "c":
-        return _simulate_c(scene, inputs, schedule, progress)
-    return _simulate_mjx(scene, inputs, schedule, chunk_size, progress)
+    if engine != "auto":
+        return engine
+    if local_device().platform == "gpu":
+        return "mjx-warp" if mjx_trials.warp_available() else "mjx"
+    return "c"
+
+
+def simulate(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
+             engine: str = "auto", chunk_size: int | None = None, progress=None,
+             precision: str = "float32", threads: int | None = None, stage=None) -> Outcomes:
+    """Run the trials on `engine` (`ENGINES`; "auto": `choose_engine`):
+      * "mjx": MJX's JAX implementation in `precision`, `chunk_size` trials a
+        compiled call (default: `mjx_trials.default_chunk_size`);
+      * "mjx-warp": MuJoCo Warp through MJX (float32);
+      * "c": MuJoCo's C engine on `threads` threads (default: every core);
+      * "c-serial": the C engine one trial at a time (the reference loop).
+    progress: a callable given the number of trials finished, or None; stage: a
+    callable given a line at each stage (compilation, the end), or None. The
+    Outcomes' `engine` names the engine that ran."""
+    from jaxgrasp.sim import c_trials, mjx_trials
+
+    chosen = choose_engine(engine)
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+    if chunk_size is not None and int(chunk_size) < 1:
+        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size}")
+    if chosen == "c-serial":
+        return simulate_c_serial(scene, inputs, schedule, progress)
+    starts = start_postures(scene, inputs.q, inputs.q_desired, schedule.approach_m)
+    if chosen == "c":
+        tic = time.perf_counter()
+        out = c_trials.run(scene, inputs, schedule, starts, threads=threads, progress=progress)
+        if stage:
+            label = f"c on {threads or c_trials.threads_available()} threads"
+            elapsed = time.perf_counter() - tic
+            stage(f"{len(inputs)} trials in {elapsed:.1f} s "
+                  f"({len(inputs) / max(elapsed, 1e-9):.1f} trials/s, {label})")
+    else:
+        backend = mjx_trials.Backend("warp" if chosen == "mjx-warp" else "jax",
+                                     "float32" if chosen == "mjx-warp" else precision)
+        out = mjx_trials.run(scene, inputs, schedule, starts, backend, chunk_size, progress, stage)
+    physics = None if chosen.startswith("c") else ("float32" if chosen == "mjx-warp" else precision)
+    return dataclasses.replace(_outcomes(scene, schedule, *out, chosen), precision=physics)
 
 
 def _start_trial_c(scene: Scene, inputs: TrialInputs, i: int, start):
@@ -485,7 +524,10 @@ def replay_c(scene: Scene, inputs: TrialInputs, i: int, schedule: Schedule, mome
         yield m, data
 
 
-def _simulate_c(scene, inputs, schedule, progress) -> Outcomes:
+def simulate_c_serial(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
+                      progress=None) -> Outcomes:
+    """The trials in MuJoCo C, one trial and one step at a time (mj_step): the
+    reference loop that the batched engines are compared with."""
     body = scene.object_body
     n, n_lift = trial_steps(schedule)
     heights, axes, forces = [], [], []
@@ -499,7 +541,7 @@ def _simulate_c(scene, inputs, schedule, progress) -> Outcomes:
             _step_c(scene, schedule, m, data, k, starts[i], inputs.q_desired[i])
             height[k] = data.xpos[body][1] - y0
             if k + 1 == n_lift:
-                force = _fingertip_forces_c(scene, m, data)
+                force = fingertip_forces_c(scene, m, data)
         if any(data.warning[w].number for w in _DIVERGED):
             height[:] = np.nan  # MuJoCo reset a diverged state: not a result
         heights.append(height)
@@ -507,14 +549,14 @@ def _simulate_c(scene, inputs, schedule, progress) -> Outcomes:
         forces.append(force)
         if progress:
             progress(1)
-    return _outcomes(scene, schedule, heights, axes, forces, "c")
+    return _outcomes(scene, schedule, heights, axes, forces, "c-serial")
 
 
 _DIVERGED = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
              mujoco.mjtWarning.mjWARN_BADQACC)
 
 
-def _fingertip_forces_c(scene, m, data) -> np.ndarray:
+def fingertip_forces_c(scene, m, data) -> np.ndarray:
     """Summed contact normal force [N] between the object and each fingertip body."""
     out = np.zeros(len(scene.fingertip_bodies))
     wrench = np.zeros(6)
@@ -529,96 +571,3 @@ def _fingertip_forces_c(scene, m, data) -> np.ndarray:
             mujoco.mj_contactForce(m, data, i, wrench)
             out[where[0]] += wrench[0]
     return out
-
-
-def _mjx_model(scene: Scene):
-    from mujoco import mjx
-
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*coplanar face with more than")
-        return mjx.put_model(scene.model, device=local_device())
-
-
-def _trial_mjx(mx, scene: Scene, schedule: Schedule, q_start, q_desired, offset, fields):
-    """One trial in MJX (vmapped by `_simulate_mjx`): (height per step, final
-    object y axis, fingertip normal forces at the lift)."""
-    import jax
-    import jax.numpy as jnp
-    from mujoco import mjx
-
-    body = scene.object_body
-    mx = mx.replace(**fields)  # this trial's object (trial_model)
-    data = mjx.make_data(mx, device=local_device())
-    qpos = data.qpos.at[scene.joint_qpos].set(q_start)
-    qpos = qpos.at[scene.object_qpos:scene.object_qpos + 3].add(offset)
-    data = mjx.forward(mx, data.replace(qpos=qpos))
-    # mjx.step may return wider integer fields (x64): match them for the scan carry.
-    shapes = jax.eval_shape(mjx.step, mx, data)
-    data = jax.tree.map(lambda x, s: x.astype(s.dtype), data, shapes)
-    y0 = data.xpos[body, 1]
-    n, n_lift = trial_steps(schedule)
-    tips = jnp.asarray(scene.fingertip_body_ids)
-    geom_body = jnp.asarray(scene.model.geom_bodyid)
-
-    def tip_forces(d):
-        contact = d._impl.contact
-        g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
-        other = jnp.where(g1 == scene.object_geom, g2, g1)
-        touches = ((g1 == scene.object_geom) | (g2 == scene.object_geom)) & (contact.efc_address >= 0)
-        normal = jnp.where(touches, d._impl.efc_force[jnp.maximum(contact.efc_address, 0)], 0.0)
-        return jnp.sum(jnp.where(geom_body[other][None, :] == tips[:, None], normal[None, :], 0.0),
-                       axis=1)
-
-    def step(carry, k):
-        d, forces = carry
-        ctrl, lift = set_points(schedule, k * schedule.timestep, q_start, q_desired, jnp)
-        d = mjx.step(mx, d.replace(ctrl=d.ctrl.at[scene.actuators].set(ctrl)
-                                   .at[scene.lift_actuator].set(lift)))
-        forces = jnp.where(k + 1 == n_lift, tip_forces(d), forces)
-        return (d, forces), d.xpos[body, 1] - y0
-
-    forces0 = jnp.zeros(len(scene.fingertip_bodies), data.qpos.dtype)
-    (data, forces), height = jax.lax.scan(step, (data, forces0), jnp.arange(n))
-    return height, data.xmat[body][:, 1], forces
-
-
-_MJX_RUNNERS: dict = {}
-# Compiled runners kept (the oldest is dropped first): a notebook that builds many
-# scenes does not keep every compiled trial alive.
-MJX_RUNNER_CACHE_SIZE = 8
-
-
-def _mjx_runner(scene: Scene, schedule: Schedule):
-    """The jitted, vmapped trial of a scene (cached per scene and schedule)."""
-    import functools
-
-    import jax
-
-    key = (id(scene), schedule)
-    if key not in _MJX_RUNNERS:
-        while len(_MJX_RUNNERS) >= MJX_RUNNER_CACHE_SIZE:
-            _MJX_RUNNERS.pop(next(iter(_MJX_RUNNERS)))
-        mx = _mjx_model(scene)
-        trial = functools.partial(_trial_mjx, mx, scene, schedule)
-        _MJX_RUNNERS[key] = (scene, jax.jit(jax.vmap(trial)))
-    return _MJX_RUNNERS[key][1]
-
-
-def _simulate_mjx(scene, inputs, schedule, chunk_size, progress) -> Outcomes:
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size}")
-    run = _mjx_runner(scene, schedule)
-    starts = start_postures(scene, inputs.q, inputs.q_desired, schedule.approach_m)
-    parts = []
-    for start in range(0, len(inputs), chunk_size):
-        index = np.arange(start, min(start + chunk_size, len(inputs)))
-        padded = np.concatenate([index, np.full(chunk_size - index.size, index[0])])
-        chunk = inputs.take(padded)
-        models = [trial_model(scene, w, c) for w, c in zip(chunk.weight, chunk.cm_offset)]
-        fields = {f: np.stack([getattr(mi, f) for mi in models]) for f in TRIAL_FIELDS}
-        out = run(starts[padded], chunk.q_desired, chunk.object_offset, fields)
-        parts.append([np.asarray(a)[:index.size] for a in out])
-        if progress:
-            progress(index.size)
-    heights, axes, forces = (np.concatenate(p) for p in zip(*parts))
-    return _outcomes(scene, schedule, heights, axes, forces, "mjx")
