@@ -18,7 +18,7 @@
                                            the largest REWS scale t supported with rho <= 1
   jaxgrasp fig6 [--out DIR] [--p-max MM,..] [--cm-max MM] [--cm-points N]
                                            the paper's Fig. 6 on the stand-in (CSV, JSON, PNG)
-  jaxgrasp simulate (--q Q | --keyframe K) [--trials N] [--engine mjx|c] [--check-c N] --out DIR
+  jaxgrasp simulate (--q Q | --keyframe K) [--trials N] [--engine auto|mjx|mjx-warp|c|c-serial] [--check-c N] --out DIR
                                            the paper's Fig. 7 in MJX: outcome groups A-D of the
                                            proposed (29) and conventional (6) inputs
   jaxgrasp launch --coordinator HOST:PORT --num-processes N --process-id P SWEEP ...
@@ -49,7 +49,7 @@ from jaxgrasp.cli.cases import cmd_capacity, cmd_solve
 from jaxgrasp.cli.common import _enable_x64, _grasp_options, _posture_options
 from jaxgrasp.cli.hands import cmd_case, cmd_hands, cmd_simulate, cmd_table2
 from jaxgrasp.cli.launch import add_parser as _add_launch
-from jaxgrasp.cli.sweeps import (_run_options, _sampling_options, _simulate_options,
+from jaxgrasp.cli.sweeps import (_engine_options, _run_options, _sampling_options, _simulate_options,
                                  cmd_candidates, cmd_fig6, cmd_rank, cmd_search, default_out)
 
 
@@ -129,8 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=100, help="seeded trials per input setting "
                    "(trial 0 unperturbed)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--engine", choices=["mjx", "c"], default="mjx",
-                   help="mjx (batched, default) or c (MuJoCo's C engine, one trial at a time)")
+    _engine_options(p, "")
     p.add_argument("--check-c", type=int, default=0,
                    help="rerun the first N trials of every setting in MuJoCo C and report "
                    "the group agreement")
@@ -138,7 +137,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="conventional scale factors simulated besides matched strength")
     p.add_argument("--collide", choices=["fingertips", "all"], default="fingertips",
                    help="hand geoms that touch the object (default: the fingertips)")
-    p.add_argument("--chunk-size", type=int, default=50, help="trials per MJX call")
     p.add_argument("--solver", default="highs", help="highs (default), ipm, fused-ipm, pdhg, auto")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True,

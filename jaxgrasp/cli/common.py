@@ -155,6 +155,13 @@ def _hand_mjcf(args) -> str:
         raise UsageError(f"{_opt(args, 'hand')}: {e}") from None
 
 
+def _stage_printer(quiet: bool):
+    """A stage callback of simulate: each line to stderr, unless quiet."""
+    if quiet:
+        return None
+    return lambda line: print(line, file=sys.stderr, flush=True)
+
+
 def _positive(args, *dests):
     for dest in dests:
         if not getattr(args, dest) >= 1:

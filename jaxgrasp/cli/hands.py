@@ -7,7 +7,7 @@ import sys
 
 from jaxgrasp.cli.common import (UsageError, _floats, _hand_mjcf, _hand_object_fingers,
                                  _object_pose, _opt, _positive, _posture, _problem_settings,
-                                 _solver, _usage_errors)
+                                 _solver, _stage_printer, _usage_errors)
 
 
 def cmd_table2(args) -> int:
@@ -46,7 +46,10 @@ def cmd_case(args) -> int:
 
 def _simulation_checks(args, prefix: str) -> None:
     """The options shared by `simulate` (prefix "") and the --simulate hooks ("sim_")."""
-    _positive(args, prefix + "trials", prefix + "chunk_size")
+    _positive(args, prefix + "trials")
+    for dest in (prefix + "chunk_size", prefix + "threads"):
+        if getattr(args, dest) is not None:
+            _positive(args, dest)
     if _floats(args.gravity, _opt(args, "gravity"), 3) != [0.0, -1.0, 0.0]:
         raise UsageError(f"{_opt(args, 'gravity')}: simulated trials lift against -y; "
                          "expected 0,-1,0")
@@ -77,7 +80,9 @@ def cmd_simulate(args) -> int:
                           trials=args.trials, seed=args.seed, engine=args.engine,
                           check_c=args.check_c, scales=scales, chunk_size=args.chunk_size,
                           collide=args.collide, solver=_solver(args.solver, _opt(args, "solver")),
-                          progress=progress.update, object_pose=_object_pose(args))
+                          progress=progress.update, object_pose=_object_pose(args),
+                          precision=args.precision, threads=args.threads,
+                          stage=_stage_printer(args.quiet))
     record.update(hand=hand.name, object=args.object, fingers=[hand.finger_names[f] for f in fingers],
                   q=list(map(float, q)))
     out = Path(args.out)

@@ -9,7 +9,7 @@ import sys
 
 from jaxgrasp.cli.common import (UsageError, _floats, _grasp_options, _hand_mjcf,
                                  _hand_object_fingers, _object_pose, _opt, _positive,
-                                 _problem_settings, _solver, _usage_errors)
+                                 _problem_settings, _solver, _stage_printer, _usage_errors)
 from jaxgrasp.cli.hands import _simulation_checks
 
 
@@ -69,9 +69,24 @@ def _simulate_options(p):
     p.add_argument("--sim-trials", type=int, default=10,
                    help="seeded trials per survivor (trial 0 unperturbed; default 10)")
     p.add_argument("--sim-top", type=int, help="simulate only the best K survivors by rho*")
-    p.add_argument("--sim-engine", choices=["mjx", "c"], default="mjx")
-    p.add_argument("--sim-chunk-size", type=int, default=50, help="trials per MJX call")
+    _engine_options(p, "sim-")
     p.add_argument("--sim-seed", type=int, default=0)
+
+
+def _engine_options(p, prefix: str):
+    """The simulation engine options of `simulate` (prefix "") and --simulate ("sim-")."""
+    from jaxgrasp.sim import simulate
+
+    p.add_argument(f"--{prefix}engine", choices=simulate.ENGINES, default="auto",
+                   help="auto (default: MuJoCo Warp or MJX on a GPU, else the C engine on "
+                   "every core), mjx, mjx-warp, c (MuJoCo C on every core), c-serial (one "
+                   "trial at a time)")
+    p.add_argument(f"--{prefix}precision", choices=simulate.PRECISIONS, default="float32",
+                   help="MJX's floating-point precision (default float32)")
+    p.add_argument(f"--{prefix}chunk-size", type=int, default=None,
+                   help="trials per compiled MJX call (default: from the device's memory)")
+    p.add_argument(f"--{prefix}threads", type=int, default=None,
+                   help="threads of the C engine (default: every core)")
 
 
 def _simulate_survivors(args, hand, obj, fingers, settings, rows, survives, rho_key):
@@ -93,7 +108,8 @@ def _simulate_survivors(args, hand, obj, fingers, settings, rows, survives, rho_
             hand, _hand_mjcf(args), obj, fingers, settings, rows, keep, trials=args.sim_trials,
             seed=args.sim_seed, engine=args.sim_engine, chunk_size=args.sim_chunk_size,
             solver=_solver(args.solver, _opt(args, "solver")), object_pose=pose,
-            progress=progress.update)
+            progress=progress.update, precision=args.sim_precision,
+            threads=args.sim_threads, stage=_stage_printer(args.quiet))
     return checked, survivors.summary(checked)
 
 

@@ -61,10 +61,11 @@ def agreement(first: simulate.Outcomes, second: simulate.Outcomes) -> dict:
 
 
 def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, trials: int = 100,
-        seed: int = 0, engine: str = "mjx", check_c: int = 0, scales=SCALES,
-        schedule: simulate.Schedule = simulate.Schedule(), chunk_size: int = 50,
+        seed: int = 0, engine: str = "auto", check_c: int = 0, scales=SCALES,
+        schedule: simulate.Schedule = simulate.Schedule(), chunk_size: int | None = None,
         collide: str = "fingertips", solver=None, progress=None,
-        object_pose=contacts_lib.IDENTITY) -> dict:
+        object_pose=contacts_lib.IDENTITY, precision: str = "float32", threads: int | None = None,
+        stage=None) -> dict:
     """The Fig. 7 record (module docstring) for one posture: per model, the plans,
     then per input setting the group counts and per-trial records; the unperturbed
     forces against the plan; with check_c > 0 the first check_c trials of every
@@ -93,11 +94,17 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
                                            "planned_normal_N": None if p.normal is None
                                            else p.normal.tolist()}
                            for p in (proposed, conventional)}, "settings": []}
-        for label, chosen, scale in input_settings(proposed, conventional, scales):
-            inputs = simulate.draw_trials(q, np.asarray(q) + scale * chosen.offset, trials, seed,
-                                          load, perturbation)
-            outcomes = simulate.simulate(scene, inputs, schedule, engine=engine,
-                                         chunk_size=chunk_size, progress=progress)
+        runs = input_settings(proposed, conventional, scales)
+        batches = [simulate.draw_trials(q, np.asarray(q) + scale * chosen.offset, trials, seed,
+                                        load, perturbation) for _, chosen, scale in runs]
+        if runs:  # every setting of the model in one batched call
+            everything = simulate.simulate(scene, simulate.concatenate_trials(batches), schedule, engine=engine,
+                                           chunk_size=chunk_size, progress=progress,
+                                           precision=precision, threads=threads, stage=stage)
+            out["engine_used"] = everything.engine
+            out["precision"] = everything.precision
+        for k, ((label, chosen, scale), inputs) in enumerate(zip(runs, batches)):
+            outcomes = everything.take(np.arange(k * trials, (k + 1) * trials))
             setting = {"inputs": label, "formulation": chosen.formulation, "scale": scale,
                        "counts": outcomes.counts(),
                        "unperturbed": {"planned_normal_N": (scale * chosen.normal).tolist(),
@@ -108,8 +115,7 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
             if check_c:
                 subset = inputs.take(np.arange(min(check_c, trials)))
                 c = simulate.simulate(scene, subset, schedule, engine="c")
-                mine = dataclasses.replace(outcomes, group=outcomes.group[:len(subset)],
-                                           status=outcomes.status[:len(subset)])
+                mine = outcomes.take(np.arange(len(subset)))
                 setting["c_engine"] = {"counts": c.counts(), **agreement(mine, c)}
             entry["settings"].append(setting)
         out["models"][model] = entry
@@ -117,10 +123,16 @@ def run(hand, hand_xml: str, obj, q, fingers, settings: dict, *, models=MODELS, 
     return out
 
 
+def engine_label(record: dict) -> str:
+    """The engine that ran (and its precision), or the one asked for."""
+    used = record.get("engine_used", record["engine"])
+    return f"{used} {record['precision']}" if record.get("precision") else used
+
+
 def format_table(record: dict) -> str:
     """The group counts per model and input setting, the unperturbed forces
     against the plan, and the C-engine agreement, as text."""
-    lines = [f"Fig. 7 in simulation ({record['engine']}, {record['trials_per_setting']} trials per "
+    lines = [f"Fig. 7 in simulation ({engine_label(record)}, {record['trials_per_setting']} trials per "
              f"setting, {record['load_N']} N, object displaced up to {1e3 * record['p_max_m']:g} mm)"]
     for model, entry in record["models"].items():
         for formulation, p in entry["plans"].items():
@@ -159,7 +171,7 @@ def plot(record: dict, path) -> None:
         ax.set_title({"fpc": "Frictional point contact", "soft": "Soft finger"}[model], fontsize=10)
     axes[0][0].set_ylabel(f"trials (of {record['trials_per_setting']})")
     axes[0][-1].legend(title="group", fontsize=8)
-    fig.suptitle(f"Fig. 7 in simulation ({record['engine']}, {record['load_N']} N, object "
+    fig.suptitle(f"Fig. 7 in simulation ({engine_label(record)}, {record['load_N']} N, object "
                  f"displaced up to {1e3 * record['p_max_m']:g} mm)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -100,17 +100,20 @@ def run(scene, inputs, schedule, starts, threads: int | None = None, progress=No
                                    control_spec=mujoco.mjtState.mjSTATE_CTRL)
         # The positions of a step are those its forward pass saw (before its
         # integration, as MuJoCo's data hold them after mj_step): state k - 1.
-        before = np.concatenate([initial[:, None], state[:, :-1]], axis=1)
-        heights.append(before[:, :, y_at] - initial[:, y_at, None])
+        height = np.empty((index.size, n))
+        height[:, 0] = 0.0
+        height[:, 1:] = state[:, :-1, y_at] - initial[:, y_at, None]
+        heights.append(height)
         for j, m in enumerate(models):
             rotation = np.zeros(9)
-            quat = before[j, -1, quat_at:quat_at + 4]
+            quat = state[j, -2, quat_at:quat_at + 4] if n > 1 else initial[j, quat_at:quat_at + 4]
             if np.all(np.isfinite(quat)):
                 mujoco.mju_quat2Mat(rotation, quat / np.linalg.norm(quat))
             else:
                 rotation[:] = np.nan
             axes.append(rotation.reshape(3, 3)[:, 1])
-            forces.append(_forces_at(scene, m, before[j, n_lift - 1], control[j, n_lift - 1], spec))
+            before = state[j, n_lift - 2] if n_lift >= 2 else initial[j]
+            forces.append(_forces_at(scene, m, before, control[j, n_lift - 1], spec))
         if progress:
             progress(index.size)
     return np.concatenate(heights), np.array(axes), np.array(forces)

@@ -265,6 +265,12 @@ class TrialInputs:
                              for f in dataclasses.fields(self)))
 
 
+def concatenate_trials(batches) -> TrialInputs:
+    """One TrialInputs of several, in order (one batched `simulate` call for all)."""
+    return TrialInputs(*(np.concatenate([getattr(b, f.name) for b in batches])
+                         for f in dataclasses.fields(TrialInputs)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Perturbation:
     """Seeded trial perturbations: the object displaced by up to p_max [m] in the
@@ -311,6 +317,15 @@ class Outcomes:
     group: list
     engine: str
     precision: str | None = None  # the MJX engines' floating-point precision
+
+    def take(self, index) -> "Outcomes":
+        """The outcomes of the trials at `index` (an integer array)."""
+        index = np.asarray(index)
+        return dataclasses.replace(self, height=self.height[index],
+                                   tilt_deg=self.tilt_deg[index],
+                                   normal_forces=self.normal_forces[index],
+                                   status=[self.status[i] for i in index],
+                                   group=[self.group[i] for i in index])
 
     def counts(self) -> dict:
         """Trials per group A-D (and "unstable")."""

@@ -21,9 +21,10 @@ from jaxgrasp.sim import simulate
 
 
 def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], selected, *,
-          trials: int = 10, seed: int = 0, engine: str = "mjx", chunk_size: int = 50,
+          trials: int = 10, seed: int = 0, engine: str = "auto", chunk_size: int | None = None,
           collide: str = "fingertips", solver=None, object_pose=contacts_lib.IDENTITY,
-          schedule: simulate.Schedule = simulate.Schedule(), progress=None) -> list[dict]:
+          schedule: simulate.Schedule = simulate.Schedule(), progress=None,
+          precision: str = "float32", threads: int | None = None, stage=None) -> list[dict]:
     """rows with a "simulation" entry each (module docstring); `selected`: the
     positions in rows to simulate."""
     settings = {**settings, "formulation": "uncertain"}
@@ -46,14 +47,12 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
     if batches:
         scene = plans_lib.scene_for(hand, hand_xml, obj, fingers, settings, settings["model"],
                                schedule, collide, object_pose)
-        inputs = simulate.TrialInputs(*(np.concatenate([getattr(b, f) for b in batches])
-                                        for f in ("q", "q_desired", "object_offset", "weight",
-                                                  "cm_offset")))
-        outcomes = simulate.simulate(scene, inputs, schedule, engine=engine,
-                                     chunk_size=chunk_size, progress=progress)
+        outcomes = simulate.simulate(scene, simulate.concatenate_trials(batches), schedule,
+                                     engine=engine, chunk_size=chunk_size, progress=progress,
+                                     precision=precision, threads=threads, stage=stage)
     start = 0
     for i, p in zip(chosen, plans):
-        entry = {"engine": engine, "trials": trials, "plan_status": p.status.label,
+        entry = {"engine": outcomes.engine if outcomes is not None else None, "trials": trials, "plan_status": p.status.label,
                  "plan_rho": p.rho}
         if p.offset is None:
             entry.update(group=None, counts=None, lifted=None)
