@@ -14,7 +14,7 @@ P_max = 3 mm, its weight in [0.5, 1] N and its CM in a 3 mm box, seeded.
 Engines (`jaxgrasp.sim.simulate`): mjx-f64 and mjx-f32 (MJX's JAX
 implementation in float64 / float32), mjx-warp (MuJoCo Warp through MJX, where
 warp-lang is installed), c-1 (the C engine on one thread) and c-all (on every
-core). For each MJX engine and chunk size: the compilation time (ahead of time,
+core; c-1 runs the first --c1-trials of them). For each MJX engine and chunk size: the compilation time (ahead of time,
 apart) and the time of one chunk of that many trials after it; trials/s =
 chunk / time. For the C engine: --c-trials trials. Agreement: the first --agree
 trials of each engine (at its largest chunk) beside c-all on the same trials:
@@ -107,13 +107,13 @@ def bench_scene(name: str, args) -> dict:
             continue
         if label.startswith("c"):
             threads = call.get("threads") or c_trials.threads_available()
-            subset = inputs.take(np.arange(args.c_trials))
+            count = args.c_trials if label == "c-all" else min(args.c_trials, args.c1_trials)
+            subset = inputs.take(np.arange(count))
             out, seconds = timed(lambda: simulate.simulate(scene, subset, **call))
             rows.append({"scene": name, "engine": label, "threads": threads,
-                         "trials": args.c_trials, "seconds": seconds,
-                         "trials_per_s": args.c_trials / seconds})
+                         "trials": count, "seconds": seconds, "trials_per_s": count / seconds})
             outcomes[label] = out
-            print(f"  {name} {label}: {args.c_trials / seconds:.1f} trials/s", flush=True)
+            print(f"  {name} {label}: {count / seconds:.1f} trials/s", flush=True)
             continue
         for chunk in args.chunks:
             subset = inputs.take(np.arange(chunk))
@@ -180,6 +180,8 @@ def main(argv=None) -> int:
     parser.add_argument("--engines", nargs="+", default=list(ENGINES), choices=ENGINES)
     parser.add_argument("--chunks", nargs="+", type=int, default=[16, 64])
     parser.add_argument("--c-trials", type=int, default=64)
+    parser.add_argument("--c1-trials", type=int, default=64,
+                        help="trials of the one-thread C engine (at most --c-trials)")
     parser.add_argument("--agree", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tag", default="")
