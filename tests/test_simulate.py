@@ -11,7 +11,7 @@ import pytest
 
 from jaxgrasp import data
 from jaxgrasp.paper import fig7, table2
-from jaxgrasp.sim import plans, simulate
+from jaxgrasp.sim import mjx_trials, object_edits, plans, simulate
 
 HAND_XML = data.path("hands", "kanazawa_standin.xml").read_text()
 TIPS = ("thumb_distal", "index_distal", "middle_distal")
@@ -55,12 +55,61 @@ def test_mjx_agrees_with_the_c_engine_and_repeats(grasp):
         weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
                                                              [0.003, 0.0, 0.0]], float))
     c = simulate.simulate(scene, inputs, SHORT, engine="c")
-    mjx = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2)  # 2 chunks
+    lines = []
+    # float32 physics (the default), 2 chunks of 2 trials: one compiled program.
+    mjx = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2, stage=lines.append)
     assert c.group[:2] == ["A", "D"] and mjx.group == c.group
+    assert (mjx.engine, mjx.precision) == ("mjx", "float32")
     np.testing.assert_allclose(mjx.height, c.height, atol=2e-4)
     np.testing.assert_allclose(mjx.normal_forces, c.normal_forces, rtol=0.02, atol=1e-3)
-    again = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2)
+    assert lines[0].startswith("compiling") and lines[-1].startswith("3 trials in")
+    again = simulate.simulate(scene, inputs, SHORT, engine="mjx", chunk_size=2, stage=lines.append)
     np.testing.assert_array_equal(again.height, mjx.height)
+    assert not any(line.startswith("compiling") for line in lines[3:])  # compiled once
+
+
+def test_c_engine_on_every_core_equals_the_one_trial_loop(grasp):
+    """mujoco.rollout on a thread pool computes the trials of the mj_step loop:
+    the same heights and tilt, the fingertip forces to the solver's tolerance,
+    whatever the number of threads."""
+    _, _, q, planned, scene = grasp
+    inputs = simulate.draw_trials(q, q + planned.offset, 5, seed=3, perturbation=simulate.Perturbation(
+        p_max=0.003, cm_box=(0.003, 0.003, 0.003)))
+    serial = simulate.simulate(scene, inputs, SHORT, engine="c-serial")
+    pooled = simulate.simulate(scene, inputs, SHORT, engine="c", threads=2)
+    alone = simulate.simulate(scene, inputs, SHORT, engine="c", threads=1)
+    assert (serial.engine, pooled.engine) == ("c-serial", "c")
+    np.testing.assert_array_equal(pooled.height, serial.height)
+    np.testing.assert_allclose(pooled.tilt_deg, serial.tilt_deg, atol=1e-8)
+    np.testing.assert_allclose(pooled.normal_forces, serial.normal_forces, rtol=1e-4, atol=1e-5)
+    assert pooled.group == serial.group and len(set(serial.group)) >= 1
+    np.testing.assert_array_equal(alone.height, pooled.height)
+    np.testing.assert_array_equal(alone.normal_forces, pooled.normal_forces)
+
+
+def test_batched_object_edits_equal_mj_setconst(grasp):
+    """The per-trial object fields computed as arrays (vmapped JAX, and numpy) equal
+    mj_setConst's on copies of the scene model, field by field."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxgrasp.sim import object_edits
+
+    scene = grasp[4]
+    base = object_edits.ObjectBase.of(scene.model, scene.object_body, scene.load)
+    weights = np.array([0.5, 0.8, 1.3])
+    cms = np.array([[0.0, 0.0, 0.0], [0.003, -0.002, 0.001], [-0.004, 0.0025, -0.001]])
+    batched = jax.vmap(lambda w, c: object_edits.trial_fields(base, w, c, jnp))(
+        jnp.asarray(weights), jnp.asarray(cms))
+    for i, (weight, cm) in enumerate(zip(weights, cms)):
+        reference = simulate.trial_model(scene, weight, cm)
+        numpy_fields = object_edits.trial_fields(base, weight, cm)
+        for field in object_edits.TRIAL_FIELDS:
+            expected = getattr(reference, field)
+            for got in (np.asarray(batched[field][i]), numpy_fields[field]):
+                np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12,
+                                           err_msg=f"{field}, trial {i}")
+    assert not np.allclose(batched["dof_invweight0"][0], batched["dof_invweight0"][1])
 
 
 def test_trial_edits_equal_a_scene_compiled_with_them(grasp):
@@ -71,7 +120,7 @@ def test_trial_edits_equal_a_scene_compiled_with_them(grasp):
     body = compiled.body("object")
     edited = simulate.trial_model(scene, weight, cm)
     assert body.mass[0] == pytest.approx(0.7 / simulate.GRAVITY)
-    for field in simulate.TRIAL_FIELDS:  # mass, inertia, CM and the derived constants
+    for field in object_edits.TRIAL_FIELDS:  # mass, inertia, CM and the derived constants
         np.testing.assert_allclose(getattr(edited, field), getattr(compiled, field), rtol=1e-9,
                                    atol=1e-12, err_msg=field)
     np.testing.assert_allclose(body.pos, offset, atol=1e-12)
@@ -142,14 +191,44 @@ def test_simulate_command_writes_counts_and_chart(tmp_path, capsys):
 
 
 def test_mjx_runner_cache_is_bounded(monkeypatch):
-    """Compiled MJX runners are kept per scene, at most MJX_RUNNER_CACHE_SIZE, oldest out first."""
-    from jaxgrasp.sim import simulate as sim
+    """Compiled MJX runners are kept per scene, at most RUNNER_CACHE_SIZE, oldest out first."""
+    monkeypatch.setattr(mjx_trials, "_RUNNERS", {})
+    monkeypatch.setattr(mjx_trials, "_put", lambda scene, backend: None)
+    monkeypatch.setattr(mjx_trials.object_edits.ObjectBase, "of", lambda *a: None)
+    scenes = [simulate.Scene(*([None] * 14)) for _ in range(mjx_trials.RUNNER_CACHE_SIZE + 3)]
+    backend = mjx_trials.Backend()
+    runners = [mjx_trials.runner(scene, simulate.Schedule(), backend, 4) for scene in scenes]
+    assert len(mjx_trials._RUNNERS) == mjx_trials.RUNNER_CACHE_SIZE
+    assert mjx_trials.runner(scenes[-1], simulate.Schedule(), backend, 4) is runners[-1]
+    assert mjx_trials.runner(scenes[-1], simulate.Schedule(), backend, 8) is not runners[-1]
+    kept = {key[0] for key in mjx_trials._RUNNERS}
+    assert id(scenes[0]) not in kept and id(scenes[-1]) in kept
 
-    monkeypatch.setattr(sim, "_MJX_RUNNERS", {})
-    monkeypatch.setattr(sim, "_mjx_model", lambda scene: None)
-    scenes = [object() for _ in range(sim.MJX_RUNNER_CACHE_SIZE + 3)]
-    runners = [sim._mjx_runner(scene, sim.Schedule()) for scene in scenes]
-    assert len(sim._MJX_RUNNERS) == sim.MJX_RUNNER_CACHE_SIZE
-    assert sim._mjx_runner(scenes[-1], sim.Schedule()) is runners[-1]  # cached
-    kept = {key[0] for key in sim._MJX_RUNNERS}
-    assert kept == {id(s) for s in scenes[3:]}
+
+class _Device:
+    def __init__(self, platform, free=None):
+        self.platform, self.free = platform, free
+
+    def memory_stats(self):
+        return {"bytes_limit": self.free, "bytes_in_use": 0}
+
+
+@pytest.mark.parametrize("n, device, expected", [
+    (1, _Device("cpu"), 1), (3, _Device("cpu"), 4), (100, _Device("cpu"), 64),
+    (100, _Device("gpu", 80 << 30), 128), (10 ** 6, _Device("gpu", 80 << 30), 8192),
+    (10 ** 6, _Device("gpu", 1 << 30), 128)])
+def test_chunk_size_from_the_device(n, device, expected):
+    """Chunks: a power of two, at most the trials' next power of two; on a GPU a
+    quarter of the free memory at 2 MB a trial, capped; on a CPU 64."""
+    assert mjx_trials.default_chunk_size(n, device) == expected
+
+
+def test_engine_choice_and_backends():
+    assert simulate.choose_engine("auto") == "c"  # the suite runs on a CPU
+    assert simulate.choose_engine("mjx-warp") == "mjx-warp"
+    with pytest.raises(ValueError, match="engine: expected one of"):
+        simulate.choose_engine("bullet")
+    with pytest.raises(ValueError, match="precision: MuJoCo Warp is single precision"):
+        mjx_trials.Backend("warp", "float64")
+    with pytest.raises(ValueError, match="impl: expected one of"):
+        mjx_trials.Backend("cuda")
