@@ -243,6 +243,15 @@ class GraspSolution:
     def statuses(self) -> list[Status]:
         return [Status(int(s)) for s in np.atleast_1d(self.status)]
 
+    @property
+    def lane_solvers(self) -> list[str]:
+        """Per grasp, the LP solver whose answer it carries: `solver`, or "highs"
+        where `Auto` solved the lane again after the batched solver stopped."""
+        settled = self.lp.settled
+        flags = np.zeros(np.size(self.status), bool) if settled is None else \
+            np.atleast_1d(np.asarray(settled, bool))
+        return ["highs" if f else self.solver for f in flags]
+
     def to_dict(self) -> dict:
         """JSON-ready record of a single-grasp solution."""
         if self.batched:

@@ -157,6 +157,33 @@ def test_auto_picks_the_measured_solver_per_shape_and_matches_highs():
         assert jnp.ndim(lp.A) == 2
 
 
+def test_auto_settles_the_lanes_a_batched_solver_leaves_with_highs():
+    """Lanes the batched solver stops on (an IPM held to 3 iterations) are solved
+    again by HiGHS: every status final and HiGHS's, the settled lanes marked,
+    the others untouched; masked lanes stay skipped."""
+    from jaxgrasp.lp import auto
+
+    lp = random_lp(4, batch=12)
+    mask = np.arange(12) != 5
+    rough = IPM(max_iters=3, round_iters=3).solve(lp, mask=mask)
+    left = mask & (np.asarray(rough.status) == LPStatus.NOT_CONVERGED)
+    assert left.sum() >= 3  # the case under test
+    settled = auto.settle(lp, rough, mask)
+    reference = HiGHS().solve(lp, mask=mask)
+    np.testing.assert_array_equal(np.asarray(settled.settled), left)
+    np.testing.assert_array_equal(np.asarray(settled.status)[mask],
+                                  np.asarray(reference.status)[mask])
+    np.testing.assert_allclose(np.asarray(settled.objective)[left],
+                               np.asarray(reference.objective)[left], rtol=1e-12)
+    kept = mask & ~left
+    np.testing.assert_array_equal(np.asarray(settled.x)[kept], np.asarray(rough.x)[kept])
+    assert np.asarray(settled.status)[5] == np.asarray(rough.status)[5]
+    finished = IPM().solve(lp, mask=mask)  # nothing left: nothing changes
+    again = auto.settle(lp, finished, mask)
+    assert not np.any(again.settled)
+    np.testing.assert_array_equal(np.asarray(again.x), np.asarray(finished.x))
+
+
 def test_ipm_fused_and_library_linear_algebra_agree():
     lp = random_lp(11, batch=16)
     fused, library = IPM().solve(lp), IPM(fused=False).solve(lp)

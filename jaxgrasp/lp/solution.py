@@ -44,3 +44,4 @@ class LPSolution:
     gap: Array | None = None
     polished: Array | None = None  # bool: exact vertex after the active-set polish
     crossover: Array | None = None  # bool: PDHG handed the lane to the IPM (PDHG only)
+    settled: Array | None = None  # bool: re-solved by HiGHS after a batched solver stopped (Auto)

@@ -15,7 +15,8 @@ candidates: the sampled contact points, the IK posture, and the solved LP (29)
    whose fingertips would overlap (centres closer than the sum of their radii
    plus 2 mm) are redrawn once and otherwise reported unreachable;
 3. IK (ik.solve_ik, vmapped), each finger starting from the sampled posture
-   whose fingertip lies nearest its target (shared joints from Hand.q_start);
+   whose fingertip lies nearest its target (shared joints from Hand.q_start;
+   `nearest_sample`: brute force on an accelerator, a k-d tree on a CPU);
    candidates that IK cannot reach within 1e-7 m get status `unreachable`,
    without numbers;
 4. contacts at the IK postures (contacts.posture_contacts, vmapped), grasp
@@ -76,12 +77,14 @@ class CandidateResult:
         """JSON-ready record per candidate."""
         rho = np.asarray(self.solution.rho)
         numbers = np.arange(rho.shape[0]) if self.indices is None else self.indices
+        solvers = self.solution.lane_solvers
         out = []
         for i, status in enumerate(self.solution.statuses):
             solved = status in (Status.GRASPABLE, Status.CANNOT_GRASP)
             out.append({
                 "index": int(numbers[i]), "status": status.label, "message": status.message,
                 "rho": float(rho[i]) if solved else None,
+                "solver": solvers[i] if status is not Status.UNREACHABLE else None,
                 "fingers": [hand.finger_names[f] for f in self.fingers],
                 "points": self.points[i].tolist(), "normals": self.normals[i].tolist(),
                 "q": self.q[i].tolist() if self.reachable[i] else None,
@@ -125,12 +128,40 @@ def workspace_samples(hand: hand_lib.Hand, rot, shift, samples: int = WORKSPACE_
     return Workspace(q=jnp.asarray(qs), tips=tips @ rot.T + shift)
 
 
-def nearest_sample(workspace: Workspace, finger: int, targets):
+def nearest_sample(workspace: Workspace, finger: int, targets, on_device: bool | None = None):
     """(index (m,), distance (m,)) of the sampled posture whose fingertip `finger`
-    is nearest each target (m, 3) (a k-d tree query, on the host)."""
+    is nearest each target (m, 3): on an accelerator by brute force on the device
+    (`nearest_points`), on a CPU by a k-d tree on the host (faster there).
+    on_device: force one or the other (default: by the platform)."""
+    if on_device is None:
+        on_device = devices.local_device().platform != "cpu"
+    if on_device:
+        return nearest_points(workspace.tips[:, finger], jnp.asarray(targets))
     tree = scipy.spatial.cKDTree(np.asarray(workspace.tips[:, finger]))
     distance, index = tree.query(np.asarray(targets))
     return jnp.asarray(index), jnp.asarray(distance)
+
+
+NEAREST_CHUNK = 2048  # targets per block of the brute-force search (a block x S matrix)
+
+
+@jax.jit
+def nearest_points(points, targets):
+    """(index (m,), distance (m,)) of the nearest of `points` (S, 3) to each
+    target (m, 3), by blocks of NEAREST_CHUNK targets against all points (the
+    squared distances as |t|^2 - 2 t.p + |p|^2, one matrix product a block);
+    the distance is recomputed exactly at the chosen point."""
+    m = targets.shape[0]
+    blocks = -(-m // NEAREST_CHUNK)
+    padded = jnp.zeros((blocks * NEAREST_CHUNK, 3), targets.dtype).at[:m].set(targets)
+    norms = jnp.sum(points * points, axis=1)
+
+    def block(t):
+        d2 = jnp.sum(t * t, axis=1)[:, None] - 2.0 * t @ points.T + norms[None, :]
+        return jnp.argmin(d2, axis=1)
+
+    index = jax.lax.map(block, padded.reshape(blocks, NEAREST_CHUNK, 3)).reshape(-1)[:m]
+    return index, jnp.linalg.norm(targets - points[index], axis=1)
 
 
 def reachable_pool(hand, obj, fingers, key, pool: int, workspace: Workspace,
@@ -165,6 +196,7 @@ def ik_start(hand: hand_lib.Hand, workspace: Workspace, fingers, centers):
     return q0
 
 
+@functools.partial(jax.jit, static_argnames=("fingers", "n"))
 def sample_contact_sets(hand, fingers, pool_points, pool_normals, pool_ok, key, n: int
                         ) -> CandidateSet:
     """n contact sets: one pool point per finger, fingertips not overlapping."""
