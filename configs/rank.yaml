@@ -12,6 +12,7 @@ p_max_object: 0.003
 p_max_finger: 0.003
 n: 4096
 seed: 0
+sampler: categorical   # contact-set draws: the stream the committed results were sampled with
 top: 10
 solver: highs
 chunk_size: 512

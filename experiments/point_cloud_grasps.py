@@ -130,7 +130,8 @@ def run_noise(config, hand, fingers, true_obj, noise: float) -> dict:
     settings = {**config["grasp"], "p_max_object": 0.0}
     highs = get_solver("highs")
     result = candidates.generate(hand, cloud, fingers, config["candidates"], settings,
-                                 seed=config["seed"], solver=highs)
+                                 seed=config["seed"], solver=highs,
+                                 sampler=config.get("sampler", "uniform"))
     reach = np.asarray(result.reachable)
     q = np.asarray(result.q)
     centres = np.asarray(jax.vmap(lambda qq: hand_lib.tip_centers(hand, qq))(jnp.asarray(q)))

@@ -46,8 +46,15 @@ from jaxgrasp.sim import plans as plans_lib  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 STUDY_FIELDS = {"pool": int, "per_stratum": int, "trials": int, "seed": int,
                 "generic_normal_N": (str, float, int), "metrics": list, "engine": str,
-                "check_mjx": int, "chunk_size": int, "bootstrap": int, "pictures": int}
+                "check_mjx": int, "chunk_size": int, "bootstrap": int, "pictures": int,
+                "sampler": str}
 GRASP_FIELDS = ("load", "cm_deviation", "p_max_object", "p_max_finger", "mu_s", "mu_m")
+
+
+def candidates_sampler_names() -> tuple:
+    from jaxgrasp.planning.candidates import SAMPLERS
+
+    return SAMPLERS
 
 
 class StudyConfigError(ValueError):
@@ -92,6 +99,9 @@ def read_config(path: Path, size: str) -> dict:
             raise StudyConfigError(f"{where}: study.{name}: missing")
         if not isinstance(study[name], kind) or isinstance(study[name], bool):
             raise StudyConfigError(f"{where}: study.{name}: expected {kind}, got {study[name]!r}")
+    if study["sampler"] not in candidates_sampler_names():
+        raise StudyConfigError(f"{where}: study.sampler: expected one of "
+                               f"{candidates_sampler_names()}, got {study['sampler']!r}")
     for name in ("pool", "per_stratum", "trials", "chunk_size", "bootstrap"):
         if study[name] < 1:
             raise StudyConfigError(f"{where}: study.{name}: expected a positive integer")
@@ -152,11 +162,12 @@ def candidate_stage(config, hand, fingers, objs, settings, out: Path, quiet: boo
     def work(names):
         return [{"object": name, **outcome.candidate_rows(
             hand, objs[name], fingers, settings, object_name=name, pool=study["pool"],
-            per_stratum=study["per_stratum"], seed=study["seed"], metrics=study["metrics"])}
+            per_stratum=study["per_stratum"], seed=study["seed"], metrics=study["metrics"],
+            sampler=study["sampler"])}
                 for name in names]
 
     decides = {key: config[key] for key in ("hand", "fingers", "model", "objects", "grasp")}
-    decides |= {key: study[key] for key in ("pool", "per_stratum", "seed", "metrics")}
+    decides |= {key: study[key] for key in ("pool", "per_stratum", "seed", "metrics", "sampler")}
     run = sweep.run(decides | {"stage": "candidates"}, list(objs), work, out / "candidates", 1,
                     quiet=quiet, label="objects")
     return run.rows

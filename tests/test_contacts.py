@@ -222,6 +222,46 @@ def test_reachability_filter_keeps_facing_points_within_reach(standin, cylinder)
     assert not np.any(ok[0] & (np.asarray(pts)[0, :, 0] > 0.02))
 
 
+@pytest.mark.parametrize("sampler", ["uniform", "categorical"])
+def test_contact_sets_are_uniform_among_the_kept_points(standin, sampler):
+    """Both samplers draw only kept pool points, each with the same probability
+    (a chi-square check of the counts), and repeat with the key."""
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    pool = 40
+    points = jnp.asarray(rng.normal(size=(3, pool, 3)) * 0.2)  # far apart: no overlaps
+    normals = jnp.asarray(np.tile([0.0, 1.0, 0.0], (3, pool, 1)))
+    ok = rng.uniform(size=(3, pool)) < 0.4
+    key = jax.random.PRNGKey(1)
+    sets = candidates.sample_contact_sets(standin, FINGERS, points, normals, jnp.asarray(ok), key,
+                                          20000, sampler)
+    again = candidates.sample_contact_sets(standin, FINGERS, points, normals, jnp.asarray(ok), key,
+                                           20000, sampler)
+    np.testing.assert_array_equal(np.asarray(sets.points), np.asarray(again.points))
+    chosen = np.asarray(sets.points)[np.asarray(sets.sampled)]
+    for c in range(3):
+        index = np.argmin(np.linalg.norm(chosen[:, c, None] - np.asarray(points)[c][None], axis=-1),
+                          axis=1)
+        assert np.all(ok[c][index])  # never a point the filter dropped
+        counts = np.bincount(index, minlength=pool)[ok[c]]
+        assert stats.chisquare(counts).pvalue > 1e-3, (c, counts)
+    with pytest.raises(ValueError, match="sampler: expected one of"):
+        candidates.sample_contact_sets(standin, FINGERS, points, normals, jnp.asarray(ok), key, 4,
+                                       "gumbel")
+
+
+def test_nearest_points_on_the_device_equal_the_k_d_tree():
+    import scipy.spatial
+
+    rng = np.random.default_rng(2)
+    points, targets = rng.normal(size=(5000, 3)), rng.normal(size=(4500, 3))
+    index, distance = candidates.nearest_points(jnp.asarray(points), jnp.asarray(targets))
+    reference_distance, reference_index = scipy.spatial.cKDTree(points).query(targets)
+    np.testing.assert_allclose(np.asarray(distance), reference_distance, rtol=1e-12, atol=1e-14)
+    assert np.mean(np.asarray(index) == reference_index) > 0.999  # ties aside
+
+
 def test_candidates_command_writes_one_record_per_candidate(tmp_path, capsys, cylinder_candidates):
     from jaxgrasp.cli import main
 

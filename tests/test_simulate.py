@@ -232,3 +232,22 @@ def test_engine_choice_and_backends():
         mjx_trials.Backend("warp", "float64")
     with pytest.raises(ValueError, match="impl: expected one of"):
         mjx_trials.Backend("cuda")
+
+
+def test_plans_for_many_postures_equal_one_at_a_time(grasp):
+    """plan_many (one batched solve) gives each posture the plan of `plan`."""
+    hand, obj, q, _, _ = grasp
+    rng = np.random.default_rng(5)
+    postures = np.stack([q, q + rng.normal(0, 0.01, q.shape), q + rng.normal(0, 0.2, q.shape)])
+    settings = {"model": "fpc", "load": 1.0}
+    many = plans.plan_many(hand, obj, postures, (0, 1, 2), settings, "uncertain")
+    assert len(many) == 3 and many[0].status.label == "graspable"
+    for posture, got in zip(postures, many):
+        one = plans.plan(hand, obj, posture, (0, 1, 2), settings, "uncertain")
+        assert got.status == one.status
+        if one.offset is None:
+            assert got.offset is None and got.rho is None
+        else:
+            assert got.rho == pytest.approx(one.rho, rel=1e-9)
+            np.testing.assert_allclose(got.offset, one.offset, rtol=1e-7, atol=1e-12)
+            np.testing.assert_allclose(got.normal, one.normal, rtol=1e-7, atol=1e-12)

@@ -33,7 +33,7 @@ def _sampled_candidates(args, command: str, *counts):
         _hand_mjcf(args)
     solver = _solver(args.solver, _opt(args, "solver"))
     sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
-                              object_pose=_object_pose(args))
+                              object_pose=_object_pose(args), sampler=args.sampler)
     return hand, obj, fingers, settings, solver, sampled
 
 
@@ -176,7 +176,7 @@ def cmd_candidates(args) -> int:
     _positive(args, "n", "chunk_size")
     solver = _solver(args.solver, _opt(args, "solver"))
     sampled = candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
-                              object_pose=_object_pose(args))
+                              object_pose=_object_pose(args), sampler=args.sampler)
 
     def work(indices):
         return candidates.evaluate(hand, obj, sampled, settings, indices=indices,
@@ -386,4 +386,7 @@ def _sampling_options(p, n: int, out_help: str):
     _grasp_options(p)
     p.add_argument("--n", type=int, default=n)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sampler", choices=("uniform", "categorical"), default="uniform",
+                   help="how contact sets are drawn: uniform (default) or categorical (the "
+                   "same distribution, another random stream; earlier runs used it)")
     _run_options(p, 512, None, out_help)

@@ -196,16 +196,40 @@ def ik_start(hand: hand_lib.Hand, workspace: Workspace, fingers, centers):
     return q0
 
 
-@functools.partial(jax.jit, static_argnames=("fingers", "n"))
-def sample_contact_sets(hand, fingers, pool_points, pool_normals, pool_ok, key, n: int
-                        ) -> CandidateSet:
-    """n contact sets: one pool point per finger, fingertips not overlapping."""
+SAMPLERS = ("uniform", "categorical")
+
+
+@functools.partial(jax.jit, static_argnames=("fingers", "n", "sampler"))
+def sample_contact_sets(hand, fingers, pool_points, pool_normals, pool_ok, key, n: int,
+                        sampler: str = "uniform") -> CandidateSet:
+    """n contact sets: one pool point per finger, uniform among the finger's kept
+    points, fingertips not overlapping.
+
+    sampler: "uniform" draws one uniform number per finger and takes that
+    quantile of the kept points (n x fingers random numbers); "categorical"
+    draws the same distribution by `jax.random.categorical` (a Gumbel number
+    for every pool point, n x fingers x pool of them: 3e8 at n = 10^5, which
+    dominates the loop on a CPU). Both give every kept point the same
+    probability; their random streams differ, so a seed gives other candidates
+    under each (the studies in experiments/ were sampled with "categorical").
+    """
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler: expected one of {SAMPLERS}, got {sampler!r}")
     nc, pool = pool_ok.shape
-    logits = jnp.where(pool_ok, 0.0, -jnp.inf)
     radius = hand.tip_radius[np.asarray(fingers)]
+    kept = jnp.sum(pool_ok, axis=1)  # (nc,)
+    # Per finger, the kept points first (in pool order), then the others.
+    order = jnp.argsort(~pool_ok, axis=1, stable=True)
+    logits = jnp.where(pool_ok, 0.0, -jnp.inf)
 
     def draw(k):
-        pick = jax.random.categorical(k, logits, axis=-1, shape=(n, nc))
+        if sampler == "categorical":
+            pick = jax.random.categorical(k, logits, axis=-1, shape=(n, nc))
+        else:
+            u = jax.random.uniform(k, (n, nc), dtype=pool_points.dtype)
+            slot = jnp.clip(jnp.floor(u * kept[None, :]).astype(jnp.int32), 0,
+                            jnp.maximum(kept - 1, 0)[None, :])
+            pick = order[jnp.arange(nc)[None, :], slot]
         pts = jnp.take_along_axis(pool_points[None], pick[..., None, None], axis=2)[:, :, 0]
         nrm = jnp.take_along_axis(pool_normals[None], pick[..., None, None], axis=2)[:, :, 0]
         centers = pts + radius[None, :, None] * nrm
@@ -261,15 +285,18 @@ class CandidatePlan:
 
 
 def plan(hand: hand_lib.Hand, obj, fingers: tuple, n: int, *, seed: int = 0, pool: int = 2048,
-         object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidatePlan:
-    """Steps 1-2 of the module docstring and the IK starts of step 3."""
+         object_pose: contacts_lib.Pose = contacts_lib.IDENTITY,
+         sampler: str = "uniform") -> CandidatePlan:
+    """Steps 1-2 of the module docstring and the IK starts of step 3 (sampler:
+    `sample_contact_sets`)."""
     fingers = tuple(int(f) for f in fingers)
     clock = time.perf_counter()
     key_pool, key_sets = jax.random.split(jax.random.PRNGKey(seed))
     to_object = contacts_lib.hand_to_object(contacts_lib.IDENTITY, object_pose)
     workspace = workspace_samples(hand, *to_object, seed=seed)
     pts, nrm, ok = reachable_pool(hand, obj, fingers, key_pool, pool, workspace, object_pose)
-    sets = jax.block_until_ready(sample_contact_sets(hand, fingers, pts, nrm, ok, key_sets, n))
+    sets = jax.block_until_ready(sample_contact_sets(hand, fingers, pts, nrm, ok, key_sets, n,
+                                                     sampler))
     idx = jnp.asarray(fingers)
     starts = ik_start(hand, workspace, fingers,
                       sets.points + hand.tip_radius[idx][None, :, None] * sets.normals)
@@ -326,7 +353,8 @@ def evaluate(hand: hand_lib.Hand, obj, candidate_plan: CandidatePlan, problem_se
 
 def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings: dict, *,
              seed: int = 0, pool: int = 2048, solver=None, ik_iterations: int = 60,
-             object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> CandidateResult:
+             object_pose: contacts_lib.Pose = contacts_lib.IDENTITY,
+             sampler: str = "uniform") -> CandidateResult:
     """Sample n contact sets for `fingers`, solve IK and LP (29)/(6) for each
     (`plan` then `evaluate`, in memory).
 
@@ -335,6 +363,7 @@ def generate(hand: hand_lib.Hand, obj, fingers: tuple, n: int, problem_settings:
     pose in the hand's MJCF frame (default identity: the hand MJCF is
     expressed in the object frame, as the stand-in is).
     """
-    sampled = plan(hand, obj, fingers, n, seed=seed, pool=pool, object_pose=object_pose)
+    sampled = plan(hand, obj, fingers, n, seed=seed, pool=pool, object_pose=object_pose,
+                   sampler=sampler)
     return evaluate(hand, obj, sampled, problem_settings, solver=solver,
                     ik_iterations=ik_iterations)

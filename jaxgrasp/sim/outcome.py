@@ -81,15 +81,17 @@ def _value(a, ok: bool):
 
 
 def candidate_rows(hand, obj, fingers, settings: dict, *, object_name: str, pool: int,
-                   per_stratum: int, seed: int, metrics=quality.METRICS, solver=None) -> dict:
+                   per_stratum: int, seed: int, metrics=quality.METRICS, solver=None,
+                   sampler: str = "uniform") -> dict:
     """Sample `pool` candidates of `fingers` on `obj`, solve (29) and (6) for
     each, select the study's candidates (`stratum_of`, `select`) and compute
     their scores and both plans. Returns {"rows": one JSON-ready row per
     selected candidate, "pool": the pool's counts per stratum and status}.
     settings: keyword arguments of `contacts.grasp_problem` (model, load,
-    cm_deviation, P_max...)."""
+    cm_deviation, P_max...); sampler: `candidates.sample_contact_sets`."""
     settings = {**settings, "formulation": "uncertain", "with_stiffness": True}
-    result = candidates_lib.generate(hand, obj, fingers, pool, settings, seed=seed, solver=solver)
+    result = candidates_lib.generate(hand, obj, fingers, pool, settings, seed=seed, solver=solver,
+                                     sampler=sampler)
     status_29 = np.asarray(result.solution.status)
     conventional = solve(result.problem.replace(formulation=Formulation.CONVENTIONAL),
                          solver=solver)

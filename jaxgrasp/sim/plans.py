@@ -11,7 +11,9 @@ the trial scene and the perturbations from the same grasp settings.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -51,6 +53,44 @@ def plan(hand, obj, q, fingers, settings: dict, formulation: str, solver=None,
     normal = np.sum(internal * np.asarray(touch.contacts.normal), axis=1)
     return Plan(formulation, status, float(solution.rho),
                 np.asarray(solution.readout.desired_posture_offset), normal)
+
+
+@functools.partial(jax.jit, static_argnames=("fingers", "model"))
+def _posture_contacts_batch(hand, qs, obj, fingers, model, object_pose):
+    return jax.vmap(lambda q: contacts_lib.posture_contacts(
+        hand, q, obj, fingers, model, object_pose=object_pose).contacts)(qs)
+
+
+def plan_many(hand, obj, qs, fingers, settings: dict, formulation: str, solver=None,
+              object_pose=contacts_lib.IDENTITY) -> list[Plan]:
+    """`plan` for every posture of qs (B, nq) at once: the contacts vmapped, one
+    batched `solve` (padded to a lane bucket, `lanes.batch_size`, so that batches
+    of similar sizes share programs). Equal to B calls of `plan`."""
+    from jaxgrasp.runtime import lanes as lane_lib
+
+    qs = np.atleast_2d(np.asarray(qs, float))
+    n = qs.shape[0]
+    if n == 0:
+        return []
+    size = lane_lib.batch_size(n)
+    padded = np.concatenate([qs, np.repeat(qs[:1], size - n, axis=0)])
+    contacts = _posture_contacts_batch(hand, jnp.asarray(padded), obj, tuple(fingers),
+                                       settings["model"], object_pose)
+    problem = contacts_lib.grasp_problem(contacts, hand, batch=size,
+                                         **{**settings, "formulation": formulation},
+                                         with_stiffness=True)
+    solution = solve(problem, solver=solver, lanes=np.arange(size) < n)
+    internal = np.asarray(solution.readout.internal_wrenches)[..., :3]
+    normal = np.sum(internal * np.asarray(contacts.normal), axis=-1)
+    offsets = np.asarray(solution.readout.desired_posture_offset)
+    out = []
+    for i, status in enumerate(solution.statuses[:n]):
+        if status not in (Status.GRASPABLE, Status.CANNOT_GRASP):
+            out.append(Plan(formulation, status, None, None, None))
+        else:
+            out.append(Plan(formulation, status, float(np.asarray(solution.rho)[i]),
+                            offsets[i], normal[i]))
+    return out
 
 
 def fingertip_bodies(hand, fingers) -> tuple:

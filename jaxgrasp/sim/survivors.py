@@ -2,7 +2,8 @@
 `jaxgrasp rank` and `jaxgrasp search`).
 
 For every selected record (a posture q of the given fingers), the inputs of (29)
-are planned at q (the desired posture of (30), `plans.plan`), then `trials`
+are planned at q (the desired posture of (30), `plans.plan_many`: one batched
+solve for all), then `trials`
 seeded trials (trial 0 unperturbed; the others with the object displaced up to
 P_max, its weight within the load and its CM within the CM box; the same draws
 for every grasp, so grasps are compared on equal trials) run through one batched
@@ -30,16 +31,12 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
     settings = {**settings, "formulation": "uncertain"}
     perturbation = plans_lib.perturbation_of(settings)
     load = settings.get("load", 1.0)
-    chosen, plans, batches = [], [], []
-    for i, row in enumerate(rows):
-        if i not in selected:
-            continue
-        q = np.asarray(row["q"], float)
-        p = plans_lib.plan(hand, obj, q, fingers, settings, "uncertain", solver, object_pose)
-        chosen.append(i)
-        plans.append(p)
-        if p.offset is not None:
-            batches.append(simulate.draw_trials(q, q + p.offset, trials, seed, load, perturbation))
+    chosen = [i for i in range(len(rows)) if i in selected]
+    postures = np.array([np.asarray(rows[i]["q"], float) for i in chosen]).reshape(len(chosen), -1)
+    plans = plans_lib.plan_many(hand, obj, postures, fingers, settings, "uncertain", solver,
+                                object_pose)
+    batches = [simulate.draw_trials(q, q + p.offset, trials, seed, load, perturbation)
+               for q, p in zip(postures, plans) if p.offset is not None]
     out = [{**row, "simulation": None} for row in rows]
     if not chosen:
         return out
