@@ -457,10 +457,13 @@ _final_geometry_jit = jax.jit(_final_geometry, static_argnames=("link_points",))
 
 def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
            settings: SearchSettings = SearchSettings(), *,
-           object_pose: contacts_lib.Pose = contacts_lib.IDENTITY) -> SearchResult:
+           object_pose: contacts_lib.Pose = contacts_lib.IDENTITY,
+           verify_solver=None) -> SearchResult:
     """Search postures from q0 (B, nq) (e.g. candidates that are friction-infeasible
-    or cannot grasp); re-verify every result with HiGHS. problem_settings:
-    contacts.grasp_problem keyword arguments (formulation "uncertain").
+    or cannot grasp); re-verify every result with HiGHS (or `verify_solver`, e.g.
+    `Auto()` for large batches: float64, every lane it leaves re-solved by
+    HiGHS). problem_settings: contacts.grasp_problem keyword arguments
+    (formulation "uncertain").
 
     The batch is padded to a power of two, at least SMALLEST_BATCH lanes
     (repeating the first candidate; one compiled loop for every search of up
@@ -499,7 +502,7 @@ def search(hand: hand_lib.Hand, obj, fingers: tuple, q0, problem_settings: dict,
     history = {k: np.asarray(out[k])[:settings.steps, :n] for k in ("history", "history_lp")}
     out = devices.unpad({k: out[k] for k in ("v", "x", "done", "stalled", "steps")}, n)
     problem = contacts_lib.grasp_problem(contacts, hand, batch=n, **problem_settings)
-    verified = solve(problem)  # HiGHS, float64, from scratch
+    verified = solve(problem, solver=verify_solver)  # HiGHS by default, float64, from scratch
     clear = np.asarray(clear)
     smallest = clear.min(axis=1) if clear.shape[1] else np.full(n, np.inf)
     contact_error = np.abs(np.asarray(signed))
