@@ -32,14 +32,14 @@ def check(hand, hand_xml: str, obj, fingers, settings: dict, rows: list[dict], s
     perturbation = plans_lib.perturbation_of(settings)
     load = settings.get("load", 1.0)
     chosen = [i for i in range(len(rows)) if i in selected]
-    postures = np.array([np.asarray(rows[i]["q"], float) for i in chosen]).reshape(len(chosen), -1)
+    out = [{**row, "simulation": None} for row in rows]
+    if not chosen:
+        return out
+    postures = np.array([np.asarray(rows[i]["q"], float) for i in chosen])
     plans = plans_lib.plan_many(hand, obj, postures, fingers, settings, "uncertain", solver,
                                 object_pose)
     batches = [simulate.draw_trials(q, q + p.offset, trials, seed, load, perturbation)
                for q, p in zip(postures, plans) if p.offset is not None]
-    out = [{**row, "simulation": None} for row in rows]
-    if not chosen:
-        return out
     outcomes = None
     if batches:
         scene = plans_lib.scene_for(hand, hand_xml, obj, fingers, settings, settings["model"],
