@@ -92,7 +92,7 @@ def timed(fn):
     return out, time.perf_counter() - tic
 
 
-def bench_scene(name: str, args) -> dict:
+def bench_scene(name: str, args, save=lambda rows: None) -> dict:
     from jaxgrasp.sim import c_trials, mjx_trials, simulate
 
     scene, q, offset = scene_and_grasp(name)
@@ -113,6 +113,7 @@ def bench_scene(name: str, args) -> dict:
             rows.append({"scene": name, "engine": label, "threads": threads,
                          "trials": count, "seconds": seconds, "trials_per_s": count / seconds})
             outcomes[label] = out
+            save(rows)
             print(f"  {name} {label}: {count / seconds:.1f} trials/s", flush=True)
             continue
         for chunk in args.chunks:
@@ -136,6 +137,7 @@ def bench_scene(name: str, args) -> dict:
                          "compile_s": made.compile_s, "first_call_s": first,
                          "seconds": seconds, "trials_per_s": chunk / seconds})
             outcomes[label] = out
+            save(rows)
             print(f"  {name} {label} chunk {chunk}: compile {made.compile_s:.1f} s, "
                   f"{chunk / seconds:.1f} trials/s", flush=True)
     reference = outcomes.get("c-all")
@@ -193,9 +195,6 @@ def main(argv=None) -> int:
     enable_cache()
     device = jax.local_devices()[0]
     results = []
-    for name in args.scenes:
-        print(f"scene {name}", flush=True)
-        results.append(bench_scene(name, args))
     record = {"device": device.device_kind, "platform": device.platform,
               "host": platform.node(), "date": time.strftime("%Y-%m-%d"),
               "command": "python experiments/bench_simulate.py " + " ".join(sys.argv[1:]
@@ -204,7 +203,17 @@ def main(argv=None) -> int:
     out = pathlib.Path(args.out) if args.out else (
         ROOT / "experiments" / "results" / f"bench_simulate_{device.platform}{args.tag}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=1) + "\n")
+
+    def write(partial=None):
+        # After every measurement: a run cut short keeps what it measured.
+        now = results + ([{"scene": partial[0], "rows": partial[1], "agreement_with_c": {},
+                           "incomplete": True}] if partial else [])
+        out.write_text(json.dumps({**record, "results": now}, indent=1) + "\n")
+
+    for name in args.scenes:
+        print(f"scene {name}", flush=True)
+        results.append(bench_scene(name, args, lambda rows, name=name: write((name, rows))))
+        write()
     print(table(results))
     print(f"wrote {out}")
     return 0
