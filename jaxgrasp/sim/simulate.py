@@ -482,6 +482,8 @@ def simulate(scene: Scene, inputs: TrialInputs, schedule: Schedule = Schedule(),
     from jaxgrasp.sim import c_trials, mjx_trials
 
     chosen = choose_engine(engine)
+    if engine == "auto" and stage:
+        stage(f"engine: {chosen} (auto, on {local_device().platform})")
     if precision not in PRECISIONS:
         raise ValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
     if chunk_size is not None and int(chunk_size) < 1:
