@@ -251,3 +251,23 @@ def test_plans_for_many_postures_equal_one_at_a_time(grasp):
             assert got.rho == pytest.approx(one.rho, rel=1e-9)
             np.testing.assert_allclose(got.offset, one.offset, rtol=1e-7, atol=1e-12)
             np.testing.assert_allclose(got.normal, one.normal, rtol=1e-7, atol=1e-12)
+
+
+def test_mujoco_warp_agrees_with_the_c_engine(grasp):
+    """MuJoCo Warp through MJX (where warp-lang is installed: `pip install
+    .[warp]`): the C engine's groups and heights on the same trials, and each
+    trial's own fingertip forces (its contacts picked out of the call's list)."""
+    pytest.importorskip("warp")
+    _, _, q, planned, scene = grasp
+    inputs = simulate.TrialInputs(
+        q=np.stack([q, q, q]), q_desired=np.stack([q + planned.offset, q, q + planned.offset]),
+        object_offset=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, 0.0, -0.001]]),
+        weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
+                                                             [0.003, 0.0, 0.0]], float))
+    c = simulate.simulate(scene, inputs, SHORT, engine="c")
+    warp = simulate.simulate(scene, inputs, SHORT, engine="mjx-warp", chunk_size=4)
+    assert (warp.engine, warp.precision) == ("mjx-warp", "float32")
+    assert warp.group == c.group
+    np.testing.assert_allclose(warp.height, c.height, atol=3e-4)
+    np.testing.assert_allclose(warp.normal_forces, c.normal_forces, rtol=0.1, atol=0.02)
+    assert np.all(warp.normal_forces[1] < 0.05)  # no squeeze, no force: not another trial's
