@@ -49,22 +49,22 @@ def controls(scene, schedule, starts, q_desired) -> np.ndarray:
     return out
 
 
-def _models(scene, inputs, index):
+def _models(scene, inputs, index, scratch):
     from jaxgrasp.sim import simulate
 
     out = []
     for i in index:
-        m = simulate.trial_model(scene, inputs.weight[i], inputs.cm_offset[i])
+        m = simulate.trial_model(scene, inputs.weight[i], inputs.cm_offset[i], scratch)
         m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
         out.append(m)
     return out
 
 
-def _initial_states(scene, models, inputs, index, starts) -> np.ndarray:
+def _initial_states(scene, models, inputs, index, starts, data) -> np.ndarray:
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     out = []
     for m, i in zip(models, index):
-        data = mujoco.MjData(m)
+        mujoco.mj_resetData(m, data)
         data.qpos[scene.joint_qpos] = starts[i]
         data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
         state = np.empty(mujoco.mj_stateSize(m, spec))
@@ -91,10 +91,12 @@ def run(scene, inputs, schedule, starts, threads: int | None = None, progress=No
     quat_at = 1 + scene.object_qpos + 3
     heights, axes, forces = [], [], []
     datas = [mujoco.MjData(scene.model) for _ in range(threads)]
+    # Every trial's model has the scene's sizes: one scratch MjData serves them all.
+    scratch = mujoco.MjData(scene.model)
     for first in range(0, len(inputs), TRIALS_PER_CALL):
         index = np.arange(first, min(first + TRIALS_PER_CALL, len(inputs)))
-        models = _models(scene, inputs, index)
-        initial = _initial_states(scene, models, inputs, index, starts)
+        models = _models(scene, inputs, index, scratch)
+        initial = _initial_states(scene, models, inputs, index, starts, scratch)
         control = controls(scene, schedule, starts[index], inputs.q_desired[index])
         state, _ = rollout.rollout(models, datas, initial, control, nstep=n,
                                    control_spec=mujoco.mjtState.mjSTATE_CTRL)
@@ -113,19 +115,20 @@ def run(scene, inputs, schedule, starts, threads: int | None = None, progress=No
                 rotation[:] = np.nan
             axes.append(rotation.reshape(3, 3)[:, 1])
             before = state[j, n_lift - 2] if n_lift >= 2 else initial[j]
-            forces.append(_forces_at(scene, m, before, control[j, n_lift - 1], spec))
+            forces.append(_forces_at(scene, m, before, control[j, n_lift - 1], spec, scratch))
         if progress:
             progress(index.size)
     return np.concatenate(heights), np.array(axes), np.array(forces)
 
 
-def _forces_at(scene, m, state, ctrl, spec) -> np.ndarray:
-    """The fingertip normal forces of the step taken from `state` under `ctrl`."""
+def _forces_at(scene, m, state, ctrl, spec, data) -> np.ndarray:
+    """The fingertip normal forces of the step taken from `state` under `ctrl`
+    (`data`: scratch of the model's sizes)."""
     from jaxgrasp.sim import simulate
 
     if not np.all(np.isfinite(state)):
         return np.full(len(scene.fingertip_bodies), np.nan)
-    data = mujoco.MjData(m)
+    mujoco.mj_resetData(m, data)
     mujoco.mj_setState(m, data, state, spec)
     data.ctrl[:] = ctrl
     mujoco.mj_forward(m, data)

@@ -424,11 +424,12 @@ def start_postures(scene: Scene, q, q_desired, clearance: float) -> np.ndarray:
     return np.array(out)
 
 
-def trial_model(scene: Scene, weight: float, cm_offset) -> mujoco.MjModel:
+def trial_model(scene: Scene, weight: float, cm_offset, scratch=None) -> mujoco.MjModel:
     """A copy of the scene's model with the object's weight [N] (mass and inertia
     scaled from the nominal load) and CM offset [m] (object frame), and the
     constants derived from masses recomputed (mj_setConst: the constraint
-    regularisation depends on them)."""
+    regularisation depends on them; `scratch`: an MjData of the scene's sizes
+    for it to work in, else a new one)."""
     import copy
 
     m = copy.copy(scene.model)
@@ -436,7 +437,7 @@ def trial_model(scene: Scene, weight: float, cm_offset) -> mujoco.MjModel:
     m.body_mass[body] = weight / GRAVITY
     m.body_inertia[body] = scene.base_inertia * (weight / scene.load)
     m.body_ipos[body] = scene.base_ipos + np.asarray(cm_offset)
-    mujoco.mj_setConst(m, mujoco.MjData(m))
+    mujoco.mj_setConst(m, mujoco.MjData(m) if scratch is None else scratch)
     return m
 
 
