@@ -25,6 +25,7 @@ import numpy as np
 
 # Trials rolled out per call (bounds the state buffer: T steps x nstate floats each).
 TRIALS_PER_CALL = 256
+TRIALS_PER_THREAD = 32
 
 
 def threads_available() -> int:
@@ -76,7 +77,12 @@ def _initial_states(scene, models, inputs, index, starts, data) -> np.ndarray:
 def run(scene, inputs, schedule, starts, threads: int | None = None, progress=None):
     """(heights (B, T), final object y axes (B, 3), fingertip forces (B, tips)) of
     the trials from the open start postures `starts`, on `threads` threads
-    (default: every core this process may use)."""
+    (default: every core this process may use). The trials go in chunks
+    (`TRIALS_PER_THREAD` a thread, at most TRIALS_PER_CALL); while one chunk
+    rolls out (MuJoCo's threads, without the GIL), the host builds the next
+    chunk's models and reads the last one's results."""
+    import concurrent.futures
+
     from mujoco import rollout
 
     from jaxgrasp.sim import simulate
@@ -85,40 +91,62 @@ def run(scene, inputs, schedule, starts, threads: int | None = None, progress=No
     if threads < 1:
         raise ValueError(f"threads: expected a positive integer, got {threads}")
     n, n_lift = simulate.trial_steps(schedule)
+    datas = [mujoco.MjData(scene.model) for _ in range(threads)]
+    # Every trial's model has the scene's sizes: one scratch MjData serves them all.
+    scratch = mujoco.MjData(scene.model)
+    size = min(TRIALS_PER_CALL, TRIALS_PER_THREAD * threads)
+    chunks = [np.arange(first, min(first + size, len(inputs)))
+              for first in range(0, len(inputs), size)]
+
+    def prepare(index):
+        models = _models(scene, inputs, index, scratch)
+        initial = _initial_states(scene, models, inputs, index, starts, scratch)
+        return models, initial, controls(scene, schedule, starts[index], inputs.q_desired[index])
+
+    def roll(prepared):
+        models, initial, control = prepared
+        return rollout.rollout(models, datas, initial, control, nstep=n,
+                               control_spec=mujoco.mjtState.mjSTATE_CTRL)[0]
+
+    parts = []
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        ready = prepare(chunks[0]) if chunks else None
+        for k, index in enumerate(chunks):
+            running, prepared = pool.submit(roll, ready), ready
+            if k + 1 < len(chunks):
+                ready = prepare(chunks[k + 1])
+            parts.append(_results(scene, prepared, running.result(), n, n_lift, scratch))
+            if progress:
+                progress(index.size)
+    if not parts:
+        return np.zeros((0, n)), np.zeros((0, 3)), np.zeros((0, len(scene.fingertip_bodies)))
+    return tuple(np.concatenate(p) for p in zip(*parts))
+
+
+def _results(scene, prepared, state, n, n_lift, scratch):
+    """(heights, final y axes, fingertip forces) of a rolled-out chunk."""
+    models, initial, control = prepared
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     # qpos starts after the time (1 number) in the full physics state.
     y_at = 1 + scene.object_qpos + 1
     quat_at = 1 + scene.object_qpos + 3
-    heights, axes, forces = [], [], []
-    datas = [mujoco.MjData(scene.model) for _ in range(threads)]
-    # Every trial's model has the scene's sizes: one scratch MjData serves them all.
-    scratch = mujoco.MjData(scene.model)
-    for first in range(0, len(inputs), TRIALS_PER_CALL):
-        index = np.arange(first, min(first + TRIALS_PER_CALL, len(inputs)))
-        models = _models(scene, inputs, index, scratch)
-        initial = _initial_states(scene, models, inputs, index, starts, scratch)
-        control = controls(scene, schedule, starts[index], inputs.q_desired[index])
-        state, _ = rollout.rollout(models, datas, initial, control, nstep=n,
-                                   control_spec=mujoco.mjtState.mjSTATE_CTRL)
-        # The positions of a step are those its forward pass saw (before its
-        # integration, as MuJoCo's data hold them after mj_step): state k - 1.
-        height = np.empty((index.size, n))
-        height[:, 0] = 0.0
-        height[:, 1:] = state[:, :-1, y_at] - initial[:, y_at, None]
-        heights.append(height)
-        for j, m in enumerate(models):
-            rotation = np.zeros(9)
-            quat = state[j, -2, quat_at:quat_at + 4] if n > 1 else initial[j, quat_at:quat_at + 4]
-            if np.all(np.isfinite(quat)):
-                mujoco.mju_quat2Mat(rotation, quat / np.linalg.norm(quat))
-            else:
-                rotation[:] = np.nan
-            axes.append(rotation.reshape(3, 3)[:, 1])
-            before = state[j, n_lift - 2] if n_lift >= 2 else initial[j]
-            forces.append(_forces_at(scene, m, before, control[j, n_lift - 1], spec, scratch))
-        if progress:
-            progress(index.size)
-    return np.concatenate(heights), np.array(axes), np.array(forces)
+    # The positions of a step are those its forward pass saw (before its
+    # integration, as MuJoCo's data hold them after mj_step): state k - 1.
+    height = np.empty((len(models), n))
+    height[:, 0] = 0.0
+    height[:, 1:] = state[:, :-1, y_at] - initial[:, y_at, None]
+    axes, forces = [], []
+    for j, m in enumerate(models):
+        rotation = np.zeros(9)
+        quat = state[j, -2, quat_at:quat_at + 4] if n > 1 else initial[j, quat_at:quat_at + 4]
+        if np.all(np.isfinite(quat)):
+            mujoco.mju_quat2Mat(rotation, quat / np.linalg.norm(quat))
+        else:
+            rotation[:] = np.nan
+        axes.append(rotation.reshape(3, 3)[:, 1])
+        before = state[j, n_lift - 2] if n_lift >= 2 else initial[j]
+        forces.append(_forces_at(scene, m, before, control[j, n_lift - 1], spec, scratch))
+    return height, np.array(axes), np.array(forces)
 
 
 def _forces_at(scene, m, state, ctrl, spec, data) -> np.ndarray:
