@@ -9,6 +9,7 @@ assigns each grasp its Status.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 
@@ -390,8 +391,40 @@ def solve(problem: GraspProblem, solver=None, warm_start: "GraspSolution | None"
     solved = np.isin(status, [Status.GRASPABLE, Status.CANNOT_GRASP])
     readout = _hide_unsolved(readout, jnp.asarray(solved))
     clock.step("status", readout)
-    return GraspSolution(status=status if batched else status.reshape(()),
-                         violation=violation if batched else violation.reshape(()),
-                         readout=readout, margins=program.margins, lp=lp_solution,
-                         num_rows=np.full(np.shape(status), program.num_rows),
-                         solver=getattr(chosen, "name", type(chosen).__name__.lower()))
+    result = GraspSolution(status=status if batched else status.reshape(()),
+                           violation=violation if batched else violation.reshape(()),
+                           readout=readout, margins=program.margins, lp=lp_solution,
+                           num_rows=np.full(np.shape(status), program.num_rows),
+                           solver=getattr(chosen, "name", type(chosen).__name__.lower()))
+    left = np.flatnonzero(np.atleast_1d((status == Status.NOT_CONVERGED) & mask))
+    if (batched and left.size and getattr(solver, "settle", False)
+            and not getattr(chosen, "answers_are_final", False)):
+        # A batched solver's answer that phase 1 contradicts (a claimed
+        # infeasibility where phase 1 finds the cones feasible): HiGHS decides.
+        result = _settle_grasps(problem, result, left)
+    return result
+
+
+def _settle_grasps(problem: GraspProblem, result: GraspSolution, left) -> GraspSolution:
+    """`result` with the grasps `left` (indices) solved again by HiGHS from scratch
+    (program, LP, phase 1); their lanes are marked `settled`."""
+    take = jnp.asarray(left)
+    again = solve(jax.tree_util.tree_map(lambda a: jnp.take(jnp.asarray(a), take, axis=0),
+                                         problem), solver=HiGHS())
+
+    def put(whole, part):
+        if whole is None:
+            return None
+        return jnp.asarray(whole).at[take].set(jnp.asarray(part, jnp.asarray(whole).dtype))
+
+    status, violation = np.array(result.status), np.array(result.violation)
+    status[left], violation[left] = np.asarray(again.status), np.asarray(again.violation)
+    settled = np.zeros(status.shape, bool) if result.lp.settled is None else \
+        np.array(result.lp.settled, bool)
+    settled[left] = True
+    lp = dataclasses.replace(result.lp, **{f: put(getattr(result.lp, f), getattr(again.lp, f))
+                                           for f in ("x", "y", "objective", "status",
+                                                     "iterations")}, settled=settled)
+    readout = jax.tree_util.tree_map(put, result.readout, again.readout)
+    return dataclasses.replace(result, status=status, violation=violation, lp=lp,
+                               readout=readout)

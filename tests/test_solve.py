@@ -181,3 +181,33 @@ def test_not_converged_advice_fits_the_solver_that_ran():
         else:
             assert record["message"] == Status.NOT_CONVERGED.message
             assert "max_iters" in record["message"]
+
+
+class _Liar:
+    """A batched solver that claims lane 2 of every batch infeasible (phase 1
+    then finds it feasible): what `settle` exists for."""
+
+    name, settle, answers_are_final = "liar", True, False
+
+    def solve(self, lp, mask=None, **kwargs):
+        import dataclasses
+
+        out = IPM().solve(lp, mask=mask, **kwargs)
+        status = np.array(out.status)
+        if status.shape[0] > 2:
+            status[2] = LPStatus.PRIMAL_INFEASIBLE
+        return dataclasses.replace(out, status=status)
+
+
+def test_a_solver_that_settles_leaves_no_grasp_not_converged(batch):
+    """Where phase 1 contradicts a batched solver's claim, a settling solver's
+    grasps are solved again by HiGHS: the statuses and rho* of HiGHS, the lane
+    marked; without settling the same lane is not_converged."""
+    reference = solve(batch)
+    assert reference.statuses[2] in (Status.GRASPABLE, Status.CANNOT_GRASP)  # the case tested
+    settled = solve(batch, solver=_Liar())
+    unsettled = solve(batch, solver=type("Plain", (_Liar,), {"settle": False})())
+    assert unsettled.statuses[2] is Status.NOT_CONVERGED
+    assert settled.statuses == reference.statuses
+    np.testing.assert_allclose(np.asarray(settled.rho), np.asarray(reference.rho), rtol=1e-7)
+    assert settled.lane_solvers == ["liar"] * 2 + ["highs"] + ["liar"] * 21
