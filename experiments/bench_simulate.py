@@ -14,7 +14,8 @@ P_max = 3 mm, its weight in [0.5, 1] N and its CM in a 3 mm box, seeded.
 Engines (`jaxgrasp.sim.simulate`): mjx-f64 and mjx-f32 (MJX's JAX
 implementation in float64 / float32), mjx-warp (MuJoCo Warp through MJX, where
 warp-lang is installed), c-1 (the C engine on one thread) and c-all (on every
-core; c-1 runs the first --c1-trials of them). For each MJX engine and chunk size: the compilation time (ahead of time,
+core; c-1 runs the first --c1-trials of them; the fastest of --repeats runs).
+For each MJX engine and chunk size: the compilation time (ahead of time,
 apart) and the time of one chunk of that many trials after it; trials/s =
 chunk / time. For the C engine: --c-trials trials. Agreement: the first --agree
 trials of each engine (at its largest chunk) beside c-all on the same trials:
@@ -109,9 +110,12 @@ def bench_scene(name: str, args, save=lambda rows: None) -> dict:
             threads = call.get("threads") or c_trials.threads_available()
             count = args.c_trials if label == "c-all" else min(args.c_trials, args.c1_trials)
             subset = inputs.take(np.arange(count))
-            out, seconds = timed(lambda: simulate.simulate(scene, subset, **call))
+            runs = [timed(lambda: simulate.simulate(scene, subset, **call))
+                    for _ in range(args.repeats)]
+            out, seconds = runs[0][0], min(t for _, t in runs)
             rows.append({"scene": name, "engine": label, "threads": threads,
-                         "trials": count, "seconds": seconds, "trials_per_s": count / seconds})
+                         "trials": count, "seconds": seconds, "trials_per_s": count / seconds,
+                         "seconds_each": [t for _, t in runs]})
             outcomes[label] = out
             save(rows)
             print(f"  {name} {label}: {count / seconds:.1f} trials/s", flush=True)
@@ -185,13 +189,15 @@ def main(argv=None) -> int:
     parser.add_argument("--c1-trials", type=int, default=64,
                         help="trials of the one-thread C engine (at most --c-trials)")
     parser.add_argument("--agree", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timed runs of each C engine (the fastest is reported)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tag", default="")
     parser.add_argument("--out", default=None, help="JSON path (default experiments/results/"
                                                     "bench_simulate_<platform><tag>.json)")
     args = parser.parse_args(argv)
-    if any(c < 1 for c in args.chunks) or args.c_trials < 1 or args.agree < 1:
-        parser.error("--chunks, --c-trials, --agree: expected positive integers")
+    if any(c < 1 for c in args.chunks) or min(args.c_trials, args.agree, args.repeats) < 1:
+        parser.error("--chunks, --c-trials, --agree, --repeats: expected positive integers")
     enable_cache()
     device = jax.local_devices()[0]
     results = []
