@@ -2,7 +2,8 @@
 ranked list, cold and warm.
 
     python experiments/bench_loop.py [--n 4096] [--top 100] [--trials 10]
-        [--search-max 256] [--search-steps 200] [--engine auto] [--tag ""]
+        [--search-max 256] [--search-steps 200] [--engine auto]
+        [--sampler uniform|categorical] [--tag ""]
 
 On the stand-in hand and the Table II cylinder (thumb, index, middle; FPC,
 1 N, P_max 3 mm), with the `auto` LP solver:
@@ -60,7 +61,8 @@ def loop(args) -> dict:
         print(f"    {name}: {seconds[name]:.2f} s", flush=True)
         return out
 
-    sampled = stage("sample", lambda: candidates.plan(hand, obj, fingers, args.n, seed=args.seed))
+    sampled = stage("sample", lambda: candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
+                                                      sampler=args.sampler))
     result = stage("ik + lp", lambda: candidates.evaluate(hand, obj, sampled, settings,
                                                           solver=Auto()))
     status = np.asarray(result.solution.status)
@@ -141,6 +143,9 @@ def main(argv=None) -> int:
     parser.add_argument("--search-max", type=int, default=256)
     parser.add_argument("--search-steps", type=int, default=200)
     parser.add_argument("--engine", default="auto")
+    parser.add_argument("--sampler", default="uniform", choices=("uniform", "categorical"),
+                        help="contact-set draws (categorical: the former sampler, for a "
+                        "before / after comparison)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tag", default="")
     parser.add_argument("--out", default=None)
