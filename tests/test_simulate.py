@@ -110,6 +110,12 @@ def test_batched_object_edits_equal_mj_setconst(grasp):
                 np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12,
                                            err_msg=f"{field}, trial {i}")
     assert not np.allclose(batched["dof_invweight0"][0], batched["dof_invweight0"][1])
+    # And directly against a scene compiled with trial 1's object.
+    compiled = mujoco.MjModel.from_xml_string(simulate.scene_xml(
+        HAND_XML, grasp[1], load=float(weights[1]), cm_offset=tuple(cms[1])))
+    for field in object_edits.TRIAL_FIELDS:
+        np.testing.assert_allclose(np.asarray(batched[field][1]), getattr(compiled, field),
+                                   rtol=1e-9, atol=1e-12, err_msg=field)
 
 
 def test_trial_edits_equal_a_scene_compiled_with_them(grasp):
