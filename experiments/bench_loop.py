@@ -3,7 +3,7 @@ ranked list, cold and warm.
 
     python experiments/bench_loop.py [--n 4096] [--top 100] [--trials 10]
         [--search-max 256] [--search-steps 200] [--engine auto]
-        [--sampler uniform|categorical] [--tag ""]
+        [--sampler uniform|categorical] [--sample-only] [--tag ""]
 
 On the stand-in hand and the Table II cylinder (thumb, index, middle; FPC,
 1 N, P_max 3 mm), with the `auto` LP solver:
@@ -63,6 +63,8 @@ def loop(args) -> dict:
 
     sampled = stage("sample", lambda: candidates.plan(hand, obj, fingers, args.n, seed=args.seed,
                                                       sampler=args.sampler))
+    if args.sample_only:
+        return {"seconds": seconds, "total_s": float(sum(seconds.values())), "counts": counts}
     result = stage("ik + lp", lambda: candidates.evaluate(hand, obj, sampled, settings,
                                                           solver=Auto()))
     status = np.asarray(result.solution.status)
@@ -121,6 +123,9 @@ def table2_hand_xml() -> str:
 
 def table(passes: dict) -> str:
     lines = [f"{'stage':10} {'cold s':>9} {'warm s':>9}"]
+    if "ik + lp" not in passes["warm"]["seconds"]:  # --sample-only
+        return "\n".join(lines + [f"{'sample':10} {passes['cold']['seconds']['sample']:9.2f} "
+                                   f"{passes['warm']['seconds']['sample']:9.2f}"])
     for name in STAGES:
         lines.append(f"{name:10} {passes['cold']['seconds'].get(name, 0.0):9.2f} "
                      f"{passes['warm']['seconds'].get(name, 0.0):9.2f}")
@@ -146,6 +151,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sampler", default="uniform", choices=("uniform", "categorical"),
                         help="contact-set draws (categorical: the former sampler, for a "
                         "before / after comparison)")
+    parser.add_argument("--sample-only", action="store_true",
+                        help="time the sampling stage alone (e.g. the two samplers side by side)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tag", default="")
     parser.add_argument("--out", default=None)
