@@ -13,9 +13,10 @@ P_max = 3 mm, its weight in [0.5, 1] N and its CM in a 3 mm box, seeded.
 
 Engines (`jaxgrasp.sim.simulate`): mjx-f64 and mjx-f32 (MJX's JAX
 implementation in float64 / float32), mjx-warp (MuJoCo Warp through MJX, where
-warp-lang is installed), c-1 (the C engine on one thread) and c-all (on every
-core; c-1 runs the first --c1-trials of them; the fastest of --repeats runs).
-For each MJX engine and chunk size: the compilation time (ahead of time,
+warp-lang is installed), c-1 (the C engine on one thread, the process pinned to
+one core) and c-all (on every core); c-1 runs the first --c1-trials of the
+trials, and each C engine's time is the fastest of --repeats runs. For each MJX
+engine and chunk size: the compilation time (ahead of time,
 apart) and the time of one chunk of that many trials after it; trials/s =
 chunk / time. For the C engine: --c-trials trials. Agreement: the first --agree
 trials of each engine (at its largest chunk) beside c-all on the same trials:
@@ -24,6 +25,7 @@ Writes experiments/results/bench_simulate_<platform><tag>.json and prints a tabl
 """
 
 import argparse
+import contextlib
 import json
 import pathlib
 import platform
@@ -87,6 +89,23 @@ def engine_call(label: str):
             "c-all": {"engine": "c"}}[label]
 
 
+@contextlib.contextmanager
+def one_core(pin: bool):
+    """Pin this process to one core while `pin` (Linux): "c-1" is the C engine on
+    one core, its host-side work included, as `taskset -c 0` would run it."""
+    import os
+
+    if not pin or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cores)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cores)
+
+
 def timed(fn):
     tic = time.perf_counter()
     out = fn()
@@ -110,8 +129,9 @@ def bench_scene(name: str, args, save=lambda rows: None) -> dict:
             threads = call.get("threads") or c_trials.threads_available()
             count = args.c_trials if label == "c-all" else min(args.c_trials, args.c1_trials)
             subset = inputs.take(np.arange(count))
-            runs = [timed(lambda: simulate.simulate(scene, subset, **call))
-                    for _ in range(args.repeats)]
+            with one_core(label == "c-1"):
+                runs = [timed(lambda: simulate.simulate(scene, subset, **call))
+                        for _ in range(args.repeats)]
             out, seconds = runs[0][0], min(t for _, t in runs)
             rows.append({"scene": name, "engine": label, "threads": threads,
                          "trials": count, "seconds": seconds, "trials_per_s": count / seconds,
