@@ -33,6 +33,16 @@ def _one(q, q_desired):
                                 weight=np.ones(1), cm_offset=np.zeros((1, 3)))
 
 
+def _three_trials(q, planned):
+    """The planned inputs, no squeeze, and the planned inputs on a displaced,
+    lighter object with its CM moved."""
+    return simulate.TrialInputs(
+        q=np.stack([q, q, q]), q_desired=np.stack([q + planned.offset, q, q + planned.offset]),
+        object_offset=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, 0.0, -0.001]]),
+        weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
+                                                             [0.003, 0.0, 0.0]], float))
+
+
 def test_proposed_inputs_lift_with_the_planned_forces(grasp):
     _, _, q, planned, scene = grasp
     out = simulate.simulate(scene, _one(q, q + planned.offset), engine="c")
@@ -49,11 +59,7 @@ def test_no_internal_force_never_lifts(grasp):
 
 def test_mjx_agrees_with_the_c_engine_and_repeats(grasp):
     _, _, q, planned, scene = grasp
-    inputs = simulate.TrialInputs(
-        q=np.stack([q, q, q]), q_desired=np.stack([q + planned.offset, q, q + planned.offset]),
-        object_offset=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, 0.0, -0.001]]),
-        weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
-                                                             [0.003, 0.0, 0.0]], float))
+    inputs = _three_trials(q, planned)
     c = simulate.simulate(scene, inputs, SHORT, engine="c")
     lines = []
     # float32 physics (the default), 2 chunks of 2 trials: one compiled program.
@@ -265,11 +271,7 @@ def test_mujoco_warp_agrees_with_the_c_engine(grasp):
     trial's own fingertip forces (its contacts picked out of the call's list)."""
     pytest.importorskip("warp")
     _, _, q, planned, scene = grasp
-    inputs = simulate.TrialInputs(
-        q=np.stack([q, q, q]), q_desired=np.stack([q + planned.offset, q, q + planned.offset]),
-        object_offset=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, 0.0, -0.001]]),
-        weight=np.array([1.0, 1.0, 0.6]), cm_offset=np.array([[0, 0, 0], [0, 0, 0],
-                                                             [0.003, 0.0, 0.0]], float))
+    inputs = _three_trials(q, planned)
     c = simulate.simulate(scene, inputs, SHORT, engine="c")
     warp = simulate.simulate(scene, inputs, SHORT, engine="mjx-warp", chunk_size=4)
     assert (warp.engine, warp.precision) == ("mjx-warp", "float32")
