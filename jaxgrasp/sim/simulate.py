@@ -456,7 +456,7 @@ def _outcomes(scene, schedule, heights, axes, forces, engine) -> Outcomes:
 def choose_engine(engine: str = "auto") -> str:
     """The engine that `engine` names: "auto" is MuJoCo Warp through MJX on a GPU
     where warp-lang is installed, else MJX's JAX implementation on a GPU, else
-    the C engine on every core. On a CPU the C engine is 15-20x MJX
+    the C engine on every core. On a CPU the C engine is 16-18x MJX
     (docs/benchmarks.md); on a GPU the order of the two MJX implementations is
     MuJoCo's own advice and is not yet measured here."""
     from jaxgrasp.sim import mjx_trials
