@@ -43,10 +43,10 @@ def controls(scene, schedule, starts, q_desired) -> np.ndarray:
     n, _ = simulate.trial_steps(schedule)
     t = schedule.timestep * np.arange(n)
     out = np.zeros((len(starts), n, scene.model.nu))
-    a = np.minimum(t / schedule.close_s, 1.0)[None, :, None]
-    out[:, :, scene.actuators] = starts[:, None, :] + a * (q_desired - starts)[:, None, :]
-    _, lift = simulate.set_points(schedule, t, 0.0, 0.0)
-    out[:, :, scene.lift_actuator] = lift[None, :]
+    joints, lift = simulate.set_points(schedule, t[None, :, None], starts[:, None, :],
+                                       np.asarray(q_desired)[:, None, :])
+    out[:, :, scene.actuators] = joints
+    out[:, :, scene.lift_actuator] = lift[..., 0]
     return out
 
 
@@ -62,12 +62,13 @@ def _models(scene, inputs, index, scratch):
 
 
 def _initial_states(scene, models, inputs, index, starts, data) -> np.ndarray:
+    from jaxgrasp.sim import simulate
+
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     out = []
     for m, i in zip(models, index):
         mujoco.mj_resetData(m, data)
-        data.qpos[scene.joint_qpos] = starts[i]
-        data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
+        simulate.place_trial(scene, data, starts[i], inputs.object_offset[i])
         state = np.empty(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, data, state, spec)
         out.append(state)

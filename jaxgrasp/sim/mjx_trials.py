@@ -60,11 +60,9 @@ class Backend:
 
 def warp_available() -> bool:
     """Whether MuJoCo Warp can run here (warp-lang importable)."""
-    try:
-        import warp  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    import importlib.util
+
+    return importlib.util.find_spec("warp") is not None
 
 
 def _precision(backend: Backend):

@@ -515,10 +515,16 @@ def _start_trial_c(scene: Scene, inputs: TrialInputs, i: int, start):
     displaced, weighed and its CM offset."""
     m = trial_model(scene, inputs.weight[i], inputs.cm_offset[i])
     data = mujoco.MjData(m)
-    data.qpos[scene.joint_qpos] = start
-    data.qpos[scene.object_qpos:scene.object_qpos + 3] += inputs.object_offset[i]
+    place_trial(scene, data, start, inputs.object_offset[i])
     mujoco.mj_forward(m, data)
     return m, data
+
+
+def place_trial(scene: Scene, data, start, object_offset) -> None:
+    """A trial's initial positions in `data` (at qpos0): the hand at its open start
+    posture, the object displaced by object_offset [m]."""
+    data.qpos[scene.joint_qpos] = start
+    data.qpos[scene.object_qpos:scene.object_qpos + 3] += object_offset
 
 
 def _step_c(scene: Scene, schedule: Schedule, m, data, k: int, start, q_desired) -> None:
